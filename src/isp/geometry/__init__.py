@@ -1,0 +1,1 @@
+"""Pure math on tensors (no learned state): rotations, finite groups, grids, harmonics."""

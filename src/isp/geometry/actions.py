@@ -1,0 +1,62 @@
+"""The 10-D absolute action layout and how a world rotation acts on observations and actions.
+
+Action (..., 10) = [position (3), R[:, 0] (3), R[:, 1] (3), gripper (1)].
+A world rotation g (about a centre c) acts by
+    position p -> c + g (p - c),   columns r -> g r,   orientation R -> g R,
+and leaves the eye-in-hand image and gripper values unchanged.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from isp.geometry.rotations import matrix_to_quat, matrix_to_rot6d, quat_to_matrix, rot6d_to_matrix
+
+ACTION_DIM = 10
+POSITION = slice(0, 3)
+ROT6D = slice(3, 9)
+GRIPPER = slice(9, 10)
+
+
+def split_action(action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """(..., 10) -> position (..., 3), rotation matrix (..., 3, 3) by Gram-Schmidt, gripper (..., 1)."""
+    if action.shape[-1] != ACTION_DIM:
+        raise ValueError(f"action: expected last dimension {ACTION_DIM}, got shape {tuple(action.shape)}")
+    return action[..., POSITION], rot6d_to_matrix(action[..., ROT6D]), action[..., GRIPPER]
+
+
+def join_action(position: torch.Tensor, rotation: torch.Tensor, gripper: torch.Tensor) -> torch.Tensor:
+    """position (..., 3), rotation (..., 3, 3), gripper (..., 1) -> (..., 10)."""
+    return torch.cat([position, matrix_to_rot6d(rotation), gripper], -1)
+
+
+def _rotate_points(points: torch.Tensor, g: torch.Tensor, center: torch.Tensor | None) -> torch.Tensor:
+    """c + g (p - c) for points (..., 3) and g (3, 3) or broadcastable (..., 3, 3)."""
+    if center is None:
+        return (g @ points.unsqueeze(-1)).squeeze(-1)
+    center = center.to(points)
+    return (g @ (points - center).unsqueeze(-1)).squeeze(-1) + center
+
+
+def rotate_action(action: torch.Tensor, g: torch.Tensor, center: torch.Tensor | None = None) -> torch.Tensor:
+    """World rotation g acting on (..., 10) actions; g is (3, 3) or (B, 1, 3, 3)-style broadcastable."""
+    g = g.to(action)
+    position = _rotate_points(action[..., POSITION], g, center)
+    col0 = (g @ action[..., 3:6].unsqueeze(-1)).squeeze(-1)
+    col1 = (g @ action[..., 6:9].unsqueeze(-1)).squeeze(-1)
+    return torch.cat([position, col0, col1, action[..., GRIPPER]], -1)
+
+
+def rotate_observation(
+    obs: dict[str, torch.Tensor], g: torch.Tensor, center: torch.Tensor | None = None
+) -> dict[str, torch.Tensor]:
+    """World rotation g acting on an observation dict: eef_pos -> c + g (p - c), eef_quat: R -> g R.
+
+    Every other key (image, gripper_qpos, ...) is passed through unchanged.
+    """
+    out = dict(obs)
+    g_pos = g.to(obs["eef_pos"])
+    out["eef_pos"] = _rotate_points(obs["eef_pos"], g_pos, center)
+    quat = obs["eef_quat"]
+    out["eef_quat"] = matrix_to_quat(g.to(quat) @ quat_to_matrix(quat))
+    return out

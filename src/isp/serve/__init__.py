@@ -1,0 +1,1 @@
+"""Real-robot deployment: policy server, client, camera pipeline and action-chunk executor."""

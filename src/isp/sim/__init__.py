@@ -1,0 +1,1 @@
+"""Simulated eye-in-hand tasks on robosuite, scripted experts, demo generation and evaluation."""

@@ -1,0 +1,1 @@
+"""Training and evaluation workflow: trainer, checkpoints, resume, logging, distributed, reports."""
