@@ -112,16 +112,22 @@ class Policy(nn.Module):
         return unnormalize_action(action, self.normalizer_center, self.normalizer_scale)
 
     def check_obs(self, obs: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-        """Validate keys and shapes (clear ValueError naming key and shape); images to float [0, 1]."""
+        """Validate keys and shapes (ValueError naming key and shape); crop and scale images.
+
+        Images larger than ``config.image_shape`` are cropped to it: a random crop per sample
+        (the same for all T frames) in training mode, the centre crop in eval mode. uint8 images
+        are scaled to [0, 1].
+        """
         T = self.config.n_obs_steps
         missing = [k for k in ("image", *OBS_KEYS) if k not in obs]
         if missing:
             raise ValueError(f"observation is missing key(s) {missing}; got {sorted(obs)}")
         image = obs["image"]
-        if image.ndim != 5 or tuple(image.shape[1:]) != (T, *self.config.image_shape):
+        C, H, W = self.config.image_shape
+        if image.ndim != 5 or tuple(image.shape[1:3]) != (T, C) or image.shape[3] < H or image.shape[4] < W:
             raise ValueError(
-                f"observation 'image': expected shape (B, {T}, {', '.join(map(str, self.config.image_shape))}), "
-                f"got {tuple(image.shape)}"
+                f"observation 'image': expected shape (B, {T}, {C}, >={H}, >={W}) "
+                f"(larger images are cropped to {H}x{W}), got {tuple(image.shape)}"
             )
         B = image.shape[0]
         for key, tail in OBS_KEYS.items():
@@ -129,6 +135,7 @@ class Policy(nn.Module):
                 raise ValueError(f"observation {key!r}: expected shape ({B}, {T}, {', '.join(map(str, tail))}), got {tuple(obs[key].shape)}")
         out = dict(obs)
         dtype = self.normalizer_scale.dtype
+        image = crop_images(image, (H, W), random=self.training)
         out["image"] = image.to(dtype) / 255.0 if image.dtype == torch.uint8 else image.to(dtype)
         for key in OBS_KEYS:
             out[key] = obs[key].to(dtype)
@@ -168,6 +175,24 @@ class Policy(nn.Module):
             safetensors.torch.save_file(_dedupe_shared(state), str(tmp / WEIGHTS_FILE), metadata={"policy": self.name})
             (tmp / CONFIG_FILE).write_text(json.dumps(payload, indent=2, sort_keys=True))
         return directory
+
+
+def crop_images(image: torch.Tensor, size: tuple[int, int], random: bool) -> torch.Tensor:
+    """(B, T, C, H, W) -> (B, T, C, h, w): centre crop, or one uniform random crop per sample."""
+    B, _, _, H, W = image.shape
+    h, w = size
+    if (H, W) == (h, w):
+        return image
+    if not random:
+        top, left = (H - h) // 2, (W - w) // 2
+        return image[..., top : top + h, left : left + w]
+    top = torch.randint(0, H - h + 1, (B,), device=image.device)
+    left = torch.randint(0, W - w + 1, (B,), device=image.device)
+    rows = (top[:, None] + torch.arange(h, device=image.device))[:, :, None]  # (B, h, 1)
+    cols = (left[:, None] + torch.arange(w, device=image.device))[:, None, :]  # (B, 1, w)
+    batch = torch.arange(B, device=image.device)[:, None, None]
+    # advanced indexing on dims 0, 3, 4 -> (B, h, w, T, C)
+    return image.permute(0, 3, 4, 1, 2)[batch, rows, cols].permute(0, 3, 4, 1, 2)
 
 
 def _dedupe_shared(state: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:

@@ -1,0 +1,78 @@
+"""A policy wrapped for closed-loop control: one observation frame in, one action chunk out.
+
+The simulator's evaluation runner, the training loop's rollouts and the policy server all drive
+policies through this one class, so observation history and preprocessing cannot drift apart.
+
+A *frame* is the latest observation of ONE robot as numpy arrays in the project's keys:
+``image`` (H, W, 3) uint8, ``eef_pos`` (3,), ``eef_quat`` (4,) xyzw, ``gripper_qpos`` (2,).
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from typing import Protocol
+
+import numpy as np
+import torch
+
+from isp.policies.base import OBS_KEYS, Policy
+
+FRAME_KEYS = ("image", *OBS_KEYS)
+
+
+class Agent(Protocol):
+    """What an evaluation runner drives: reset per episode, then frame -> (k, 10) action chunk."""
+
+    def reset(self) -> None: ...
+
+    def act(self, frame: dict[str, np.ndarray]) -> np.ndarray: ...
+
+
+class PolicyAgent:
+    """Keeps the last ``n_obs_steps`` frames (the first frame repeated at an episode start),
+    stacks them into the policy's observation layout and returns its ``n_action_steps`` actions."""
+
+    def __init__(self, policy: Policy, device: str | torch.device = "cpu"):
+        self.policy = policy.to(device).eval()
+        self.device = torch.device(device)
+        self.history: deque[dict[str, np.ndarray]] = deque(maxlen=policy.config.n_obs_steps)
+
+    def reset(self) -> None:
+        self.history.clear()
+        self.policy.reset()
+
+    def observation(self) -> dict[str, torch.Tensor]:
+        """The stacked history as a batch of one: image (1, T, 3, H, W) uint8, others (1, T, d) float32."""
+        frames = list(self.history)
+        frames = [frames[0]] * (self.history.maxlen - len(frames)) + frames
+        image = np.stack([f["image"] for f in frames])  # (T, H, W, 3)
+        obs = {"image": torch.from_numpy(np.ascontiguousarray(image.transpose(0, 3, 1, 2)))[None]}
+        for key in OBS_KEYS:
+            obs[key] = torch.from_numpy(np.stack([f[key] for f in frames]).astype(np.float32))[None]
+        return {k: v.to(self.device, non_blocking=True) for k, v in obs.items()}
+
+    def act(self, frame: dict[str, np.ndarray]) -> np.ndarray:
+        check_frame(frame)
+        self.history.append(frame)
+        with torch.inference_mode():
+            action = self.policy.predict_action(self.observation())
+        return action[0].float().cpu().numpy()
+
+
+def check_frame(frame: dict[str, np.ndarray]) -> None:
+    """ValueError naming the key, shape and dtype of anything that is not a valid frame."""
+    missing = [k for k in FRAME_KEYS if k not in frame]
+    if missing:
+        raise ValueError(f"frame is missing key(s) {missing}; got {sorted(frame)}")
+    image = frame["image"]
+    if not isinstance(image, np.ndarray) or image.dtype != np.uint8 or image.ndim != 3 or image.shape[2] != 3:
+        raise ValueError(
+            f"frame 'image': expected an (H, W, 3) uint8 array, got "
+            f"{getattr(image, 'shape', None)} {getattr(image, 'dtype', type(image).__name__)}"
+        )
+    for key, shape in OBS_KEYS.items():
+        value = np.asarray(frame[key])
+        if value.shape != shape:
+            raise ValueError(f"frame {key!r}: expected shape {shape}, got {value.shape}")
+        if not np.all(np.isfinite(value)):
+            raise ValueError(f"frame {key!r}: contains NaN or inf")
