@@ -11,6 +11,11 @@ A policy is a ``torch.nn.Module`` with
 
 Observation dict (world units): ``image`` (B, T, 3, H, W) float in [0, 1] (uint8 accepted),
 ``eef_pos`` (B, T, 3), ``eef_quat`` (B, T, 4) xyzw, ``gripper_qpos`` (B, T, 2), T = n_obs_steps.
+
+Time alignment (as in Diffusion Policy): a training sample is the window of ``horizon`` steps
+``t - T + 1, ..., t - T + horizon``; the observations are its first T steps (the current step t
+last) and the actions all ``horizon`` steps. ``predict_action`` returns the actions of steps
+``t, ..., t + n_action_steps - 1``, i.e. ``actions[:, T - 1 : T - 1 + n_action_steps]``.
 """
 
 from __future__ import annotations
