@@ -1,0 +1,78 @@
+"""``isp serve``: load a checkpoint once and serve it to robots over WebSocket (see isp.serve.server)."""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import os
+import signal
+
+import torch
+
+from isp.data.camera import CameraPipeline
+from isp.errors import ConfigError
+from isp.policies.base import CONFIG_FILE, load_policy, read_checkpoint
+from isp.serve.server import DEFAULT_MAX_PAYLOAD, DEFAULT_MAX_SESSIONS, PolicyServer
+
+TOKEN_ENV = "ISP_SERVE_TOKEN"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--checkpoint", required=True, help="checkpoint directory written by save_pretrained")
+    parser.add_argument("--host", default="127.0.0.1", help="address to bind (default loopback; others need --token)")
+    parser.add_argument("--port", type=int, default=8765, help="TCP port (0: any free port, printed at start-up)")
+    parser.add_argument("--device", default="cpu", help="torch device for inference: cpu, cuda, cuda:1, ...")
+    parser.add_argument("--token", default=None, help=f"shared secret clients must send (default: ${TOKEN_ENV})")
+    parser.add_argument("--max-payload", type=int, default=DEFAULT_MAX_PAYLOAD, help="largest accepted message in bytes")
+    parser.add_argument("--max-sessions", type=int, default=DEFAULT_MAX_SESSIONS, help="most robot connections at once")
+    parser.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")
+
+
+def build_server(args: argparse.Namespace) -> PolicyServer:
+    """Load the checkpoint and its camera pipeline; every problem is an ISPError naming the file."""
+    device = str(args.device)
+    if device.startswith("cuda") and not torch.cuda.is_available():
+        raise ConfigError(f"--device {device}: CUDA is not available on this machine")
+    if args.threads is not None:
+        torch.set_num_threads(args.threads)
+    payload = read_checkpoint(args.checkpoint)
+    try:
+        camera = CameraPipeline.from_metadata(payload.get("metadata", {}))
+    except ConfigError as exc:
+        raise ConfigError(f"{os.path.join(args.checkpoint, CONFIG_FILE)}: metadata.camera: {exc}") from None
+    policy = load_policy(args.checkpoint, map_location=device)
+    token = args.token or os.environ.get(TOKEN_ENV) or None
+    return PolicyServer(
+        policy,
+        camera=camera,
+        host=args.host,
+        port=args.port,
+        token=token,
+        max_payload=args.max_payload,
+        max_sessions=args.max_sessions,
+        device=device,
+        checkpoint_metadata=payload.get("metadata", {}),
+    )
+
+
+async def _serve(server: PolicyServer, checkpoint: str) -> None:
+    try:
+        port = await server.start()
+    except OSError as exc:
+        raise ConfigError(f"cannot listen on {server.host}:{server.port}: {exc.strerror or exc}") from None
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, stop.set)
+    host = server.host if ":" not in server.host else f"[{server.host}]"
+    print(f"isp serve: {server.policy.name} from {checkpoint} on ws://{host}:{port} (health: http://{host}:{port}/health)", flush=True)
+    try:
+        await stop.wait()
+    finally:
+        await server.close()
+    print("isp serve: stopped", flush=True)
+
+
+def run(args: argparse.Namespace) -> int:
+    asyncio.run(_serve(build_server(args), args.checkpoint))
+    return 0
