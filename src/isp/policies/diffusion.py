@@ -1,0 +1,239 @@
+"""DDPM training and DDPM / DDIM sampling around any noise-prediction network.
+
+Training (Ho et al.): for a normalised action chunk a0, noise eps ~ N(0, I) and a step
+k ~ U{0, ..., K-1},
+
+    a_k = sqrt(abar_k) a0 + sqrt(1 - abar_k) eps,     loss = || eps_theta(O, a_k, k) - eps ||^2.
+
+Sampling: every scheduler step of DDPM ("fixed_small" variance) and of DDIM (eta = 0) is
+
+    x0 = clip((x - sqrt(1 - abar_t) eps) / sqrt(abar_t), -1, 1)
+    x  <- c_x0 x0 + c_x x + c_eps eps + sigma z,      z ~ N(0, I),
+
+with per-step coefficients (c_x0, c_x, c_eps, sigma) that only depend on the schedule. The
+schedules (betas, abar, the inference timesteps) come from diffusers' ``DDPMScheduler`` /
+``DDIMScheduler``; the coefficients are computed once in float64 from them and cast once per
+(device, dtype) to a cached device copy, and all the noise of a sampling run is drawn in one call before the loop, so the loop
+does no host-device transfer and no synchronisation (diffusers' DDPM ``step`` searches its
+timestep array on every call). ``tests/policies/test_diffusion.py`` checks the loop against
+diffusers' own ``step``.
+
+A subclass implements ``encode_obs(obs) -> cond`` (any tensor or structure) and
+``denoise_with_cond(cond, noisy_action, timestep) -> eps``; the observation is encoded once
+per ``predict_action`` however many denoising steps follow.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import torch
+from diffusers import DDIMScheduler, DDPMScheduler
+
+from isp.errors import ConfigError
+from isp.geometry.actions import ACTION_DIM, ROT6D
+from isp.geometry.rotations import matrix_to_rot6d, rot6d_to_matrix
+from isp.policies.base import Policy
+from isp.policies.config import PolicyConfig
+
+SAMPLERS = ("ddim", "ddpm")
+BETA_SCHEDULES = ("squaredcos_cap_v2", "linear", "scaled_linear")
+
+
+@dataclasses.dataclass
+class DiffusionConfig(PolicyConfig):
+    """Fields of every diffusion policy (defaults: Diffusion Policy / the paper).
+
+    Attributes:
+        num_train_timesteps: K, the length of the forward (noising) chain.
+        beta_schedule: diffusers name of the beta schedule.
+        prediction_type: what the network predicts; only "epsilon" is implemented.
+        clip_sample: clip the predicted clean sample x0 to [-1, 1] at every sampling step.
+        sampler: "ddim" (deterministic, eta = 0) or "ddpm" for ``predict_action``.
+        num_inference_steps: sampling steps; None means 16 for DDIM and K for DDPM.
+    """
+
+    num_train_timesteps: int = 100
+    beta_schedule: str = "squaredcos_cap_v2"
+    prediction_type: str = "epsilon"
+    clip_sample: bool = True
+    sampler: str = "ddim"
+    num_inference_steps: int | None = None
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.prediction_type != "epsilon":
+            raise ConfigError(f"prediction_type {self.prediction_type!r} is not implemented (only 'epsilon')")
+        if self.sampler not in SAMPLERS:
+            raise ConfigError(f"sampler {self.sampler!r}: expected one of {', '.join(SAMPLERS)}")
+        if self.beta_schedule not in BETA_SCHEDULES:
+            raise ConfigError(f"beta_schedule {self.beta_schedule!r}: expected one of {', '.join(BETA_SCHEDULES)}")
+        if self.num_train_timesteps < 1:
+            raise ConfigError(f"num_train_timesteps must be >= 1, got {self.num_train_timesteps}")
+        steps = self.num_inference_steps
+        if steps is not None and not 1 <= steps <= self.num_train_timesteps:
+            raise ConfigError(f"num_inference_steps must be in [1, {self.num_train_timesteps}], got {steps}")
+
+    @property
+    def inference_steps(self) -> int:
+        """The number of sampling steps ``predict_action`` runs."""
+        if self.num_inference_steps is not None:
+            return self.num_inference_steps
+        return 16 if self.sampler == "ddim" else self.num_train_timesteps
+
+
+def make_scheduler(config: DiffusionConfig, sampler: str | None = None) -> DDPMScheduler | DDIMScheduler:
+    """The diffusers scheduler the config describes (its ``step`` is the reference for our loop)."""
+    sampler = sampler or config.sampler
+    common = dict(
+        num_train_timesteps=config.num_train_timesteps,
+        beta_schedule=config.beta_schedule,
+        clip_sample=config.clip_sample,
+        prediction_type=config.prediction_type,
+    )
+    if sampler == "ddpm":
+        return DDPMScheduler(variance_type="fixed_small", **common)
+    if sampler == "ddim":
+        return DDIMScheduler(set_alpha_to_one=True, steps_offset=0, **common)
+    raise ConfigError(f"sampler {sampler!r}: expected one of {', '.join(SAMPLERS)}")
+
+
+def sampling_table(config: DiffusionConfig, sampler: str, steps: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Timesteps (n,) int64 and coefficients (n, 6) float64 of the sampling loop.
+
+    Columns: 1/sqrt(abar_t), sqrt(1 - abar_t)/sqrt(abar_t) (for x0), then c_x0, c_x, c_eps, sigma.
+    """
+    scheduler = make_scheduler(config, sampler)
+    scheduler.set_timesteps(steps)
+    timesteps = scheduler.timesteps.to(torch.int64)
+    abar = scheduler.alphas_cumprod.to(torch.float64)
+    rows = []
+    for i, t in enumerate(timesteps.tolist()):
+        prev = timesteps[i + 1].item() if i + 1 < len(timesteps) else -1
+        a_t = abar[t]
+        a_prev = abar[prev] if prev >= 0 else torch.tensor(1.0, dtype=torch.float64)
+        if sampler == "ddpm":
+            alpha = a_t / a_prev
+            beta = 1 - alpha
+            c_x0 = a_prev.sqrt() * beta / (1 - a_t)
+            c_x = alpha.sqrt() * (1 - a_prev) / (1 - a_t)
+            c_eps = torch.zeros((), dtype=torch.float64)
+            var = ((1 - a_prev) / (1 - a_t) * beta).clamp_min(1e-20)
+            sigma = var.sqrt() if t > 0 else torch.zeros((), dtype=torch.float64)
+        else:
+            c_x0, c_x, c_eps = a_prev.sqrt(), torch.zeros((), dtype=torch.float64), (1 - a_prev).sqrt()
+            sigma = torch.zeros((), dtype=torch.float64)
+        rows.append(torch.stack([1 / a_t.sqrt(), (1 - a_t).sqrt() / a_t.sqrt(), c_x0, c_x, c_eps, sigma]))
+    return timesteps, torch.stack(rows)
+
+
+class DiffusionPolicyBase(Policy):
+    """A policy whose action chunk is sampled by denoising; see the module docstring.
+
+    Subclasses implement :meth:`encode_obs` and :meth:`denoise_with_cond` on NORMALISED inputs
+    (positions relative to the normaliser's centre, divided by its scale) and call
+    ``super().__init__(config)`` first.
+    """
+
+    config: DiffusionConfig
+
+    def __init__(self, config: DiffusionConfig):
+        super().__init__(config)
+        if not isinstance(config, DiffusionConfig):
+            raise ConfigError(f"{type(self).__name__} needs a DiffusionConfig, got {type(config).__name__}")
+        abar = make_scheduler(config, "ddpm").alphas_cumprod.to(torch.float64)
+        self.register_buffer("sqrt_abar", abar.sqrt().float(), persistent=False)
+        self.register_buffer("sqrt_one_minus_abar", (1 - abar).sqrt().float(), persistent=False)
+        self.set_sampler(config.sampler, config.inference_steps)
+
+    # ----- what a subclass provides ----------------------------------------------------------
+    def encode_obs(self, obs: dict[str, torch.Tensor]) -> Any:
+        """Checked, normalised observation dict -> conditioning (computed once per sample)."""
+        raise NotImplementedError
+
+    def denoise_with_cond(self, cond: Any, noisy_action: torch.Tensor, timestep: torch.Tensor) -> torch.Tensor:
+        """cond, noisy action (B, horizon, 10), timestep (B,) int64 -> predicted noise (B, horizon, 10)."""
+        raise NotImplementedError
+
+    # ----- sampler ---------------------------------------------------------------------------
+    def set_sampler(self, sampler: str, steps: int | None = None) -> None:
+        """Switch ``predict_action`` to ``sampler`` ("ddim" or "ddpm") with ``steps`` steps.
+
+        The config is updated too, so a checkpoint saved afterwards samples the same way.
+        """
+        self.config = dataclasses.replace(self.config, sampler=sampler, num_inference_steps=steps)
+        self._sampling = sampling_table(self.config, sampler, self.config.inference_steps)
+        self._sampling_on_device: dict[tuple[torch.device, torch.dtype], tuple[torch.Tensor, torch.Tensor]] = {}
+
+    def sampling_tables(self, device: torch.device, dtype: torch.dtype) -> tuple[torch.Tensor, torch.Tensor]:
+        """The loop's timesteps (n,) and coefficients (n, 6) on ``device``, cast once from float64."""
+        key = (torch.device(device), dtype)
+        if key not in self._sampling_on_device:
+            timesteps, coeffs = self._sampling
+            self._sampling_on_device[key] = (timesteps.to(device), coeffs.to(device=device, dtype=dtype))
+        return self._sampling_on_device[key]
+
+    # ----- the API ---------------------------------------------------------------------------
+    def denoise(self, obs: dict[str, torch.Tensor], noisy_action: torch.Tensor, timestep: torch.Tensor) -> torch.Tensor:
+        """The raw network on NORMALISED inputs: obs (B, T, ...) already normalised (images are
+        still checked, cropped and scaled), noisy_action (B, horizon, 10), timestep (B,) int
+        -> predicted noise (B, horizon, 10)."""
+        self._check_action(noisy_action, "noisy_action")
+        cond = self.encode_obs(self.check_obs(obs))
+        return self.denoise_with_cond(cond, noisy_action, timestep)
+
+    def compute_loss(self, batch: dict[str, Any]) -> torch.Tensor:
+        """Mean squared error between the predicted and the true noise (world-unit batch)."""
+        obs = self.normalize_obs(batch["obs"])
+        action = self._check_action(batch["action"], "batch['action']")
+        action = self.normalize_action(action.to(self.sqrt_abar.dtype))
+        B = action.shape[0]
+        noise = torch.randn_like(action)
+        timestep = torch.randint(0, self.config.num_train_timesteps, (B,), device=action.device)
+        noisy = self.sqrt_abar[timestep, None, None] * action + self.sqrt_one_minus_abar[timestep, None, None] * noise
+        pred = self.denoise_with_cond(self.encode_obs(obs), noisy, timestep)
+        return torch.nn.functional.mse_loss(pred, noise)
+
+    @torch.no_grad()
+    def sample(self, obs: dict[str, torch.Tensor], generator: torch.Generator | None = None) -> torch.Tensor:
+        """Normalised obs (checked) -> normalised action chunk (B, horizon, 10) by the sampler loop."""
+        cond = self.encode_obs(obs)
+        B = obs["eef_pos"].shape[0]
+        dtype, device = self.sqrt_abar.dtype, self.sqrt_abar.device
+        timesteps, coeffs = self.sampling_tables(device, dtype)
+        n = timesteps.shape[0]
+        noise_device = generator.device if generator is not None else device
+        # all noise at once: z[0] starts the chain, z[i + 1] is the noise of step i
+        z = torch.randn((n + 1, B, self.config.horizon, ACTION_DIM), generator=generator, device=noise_device, dtype=dtype)
+        z = z.to(device)
+        x = z[0]
+        clip = self.config.clip_sample
+        for i in range(n):
+            t = timesteps[i].expand(B)
+            inv_sqrt_a, ratio, c_x0, c_x, c_eps, sigma = coeffs[i]
+            eps = self.denoise_with_cond(cond, x, t)
+            x0 = inv_sqrt_a * x - ratio * eps
+            if clip:
+                x0 = x0.clamp(-1.0, 1.0)
+            x = c_x0 * x0 + c_x * x + c_eps * eps + sigma * z[i + 1]
+        return x
+
+    @torch.no_grad()
+    def predict_action(self, obs: dict[str, torch.Tensor], generator: torch.Generator | None = None) -> torch.Tensor:
+        """World-unit obs -> (B, n_action_steps, 10) world actions of steps t .. t + n_action_steps - 1.
+
+        The 6-D rotation part is re-orthonormalised (Gram-Schmidt). ``generator`` makes the
+        sampling deterministic (the noise is drawn on the generator's device).
+        """
+        action = self.unnormalize_action(self.sample(self.normalize_obs(obs), generator))
+        start = self.config.n_obs_steps - 1
+        action = action[:, start : start + self.config.n_action_steps]
+        rot6d = matrix_to_rot6d(rot6d_to_matrix(action[..., ROT6D]))
+        return torch.cat([action[..., : ROT6D.start], rot6d, action[..., ROT6D.stop :]], dim=-1)
+
+    def _check_action(self, action: torch.Tensor, what: str) -> torch.Tensor:
+        shape = (self.config.horizon, ACTION_DIM)
+        if action.ndim != 3 or tuple(action.shape[1:]) != shape:
+            raise ValueError(f"{what}: expected shape (B, {shape[0]}, {shape[1]}), got {tuple(action.shape)}")
+        return action

@@ -1,0 +1,224 @@
+import dataclasses
+
+import pytest
+import torch
+from torch import nn
+
+from diffusers.schedulers import scheduling_ddpm
+
+from isp.errors import ConfigError
+from isp.geometry.normalization import PositionNormalizer
+from isp.geometry.rotations import matrix_to_quat, random_rotations, rot6d_to_matrix
+from isp.nn.unet1d import ConditionalUnet1D
+from isp.policies.config import build_config
+from isp.policies.diffusion import DiffusionConfig, DiffusionPolicyBase, make_scheduler
+from isp.policies.ema import EMA
+
+
+@dataclasses.dataclass
+class ToyConfig(DiffusionConfig):
+    """A small diffusion policy for testing the shared machinery."""
+
+    n_obs_steps: int = 2
+    horizon: int = 8
+    n_action_steps: int = 4
+    image_shape: tuple[int, int, int] = (3, 8, 8)
+
+
+class ToyPolicy(DiffusionPolicyBase):
+    """Flattened proprio + mean image colour -> MLP condition -> a small U-Net."""
+
+    name = "toy_diffusion"
+    config_class = ToyConfig
+
+    def __init__(self, config: ToyConfig):
+        super().__init__(config)
+        T = config.n_obs_steps
+        self.encoder = nn.Sequential(nn.Linear(T * 12, 16), nn.Mish())
+        self.unet = ConditionalUnet1D(10, global_cond_dim=16, down_dims=(16, 32), step_embed_dim=16)
+
+    def encode_obs(self, obs):
+        feats = torch.cat([obs["eef_pos"], obs["eef_quat"], obs["gripper_qpos"], obs["image"].mean((-1, -2))], -1)
+        return self.encoder(feats.flatten(1))
+
+    def denoise_with_cond(self, cond, noisy_action, timestep):
+        return self.unet(noisy_action, timestep, cond)
+
+
+class ScriptedPolicy(DiffusionPolicyBase):
+    """eps = a fixed smooth function of (x, k): makes the sampler loop checkable against diffusers."""
+
+    name = "scripted_diffusion"
+    config_class = ToyConfig
+
+    def encode_obs(self, obs):
+        return obs["eef_pos"][:, -1]  # (B, 3)
+
+    def denoise_with_cond(self, cond, noisy_action, timestep):
+        return torch.tanh(0.7 * noisy_action + timestep[:, None, None] / 50.0 + cond.sum(-1)[:, None, None])
+
+
+def make_obs(B, config, generator, size=10):
+    T = config.n_obs_steps
+    return {
+        "image": torch.randint(0, 256, (B, T, 3, size, size), generator=generator, dtype=torch.uint8),
+        "eef_pos": torch.randn(B, T, 3, generator=generator) * 0.1 + torch.tensor([0.0, 0.0, 0.8]),
+        "eef_quat": matrix_to_quat(random_rotations(B * T, generator).float()).reshape(B, T, 4),
+        "gripper_qpos": torch.rand(B, T, 2, generator=generator) * 0.04,
+    }
+
+
+def make_action(B, config, generator):
+    rot = random_rotations(B * config.horizon, generator).float().reshape(B, config.horizon, 3, 3)
+    pos = torch.randn(B, config.horizon, 3, generator=generator) * 0.1 + torch.tensor([0.0, 0.0, 0.8])
+    grip = torch.rand(B, config.horizon, 1, generator=generator) * 2 - 1
+    return torch.cat([pos, rot[..., 0], rot[..., 1], grip], -1)
+
+
+def test_config_defaults_and_validation():
+    config = ToyConfig()
+    assert (config.num_train_timesteps, config.beta_schedule, config.prediction_type) == (100, "squaredcos_cap_v2", "epsilon")
+    assert config.clip_sample and config.sampler == "ddim" and config.inference_steps == 16
+    assert build_config(ToyConfig, sampler="ddpm").inference_steps == 100
+    with pytest.raises(ConfigError, match="sampler"):
+        build_config(ToyConfig, sampler="euler")
+    with pytest.raises(ConfigError, match="prediction_type"):
+        build_config(ToyConfig, prediction_type="v_prediction")
+    with pytest.raises(ConfigError, match="num_inference_steps"):
+        build_config(ToyConfig, num_inference_steps=101)
+
+
+@pytest.mark.parametrize("sampler,steps", [("ddim", 16), ("ddpm", 100), ("ddim", 10), ("ddpm", 20)])
+def test_sampler_loop_matches_diffusers_step(sampler, steps, generator, monkeypatch):
+    """Our precomputed loop == diffusers' scheduler.step, step by step, with the same noise (float64)."""
+    config = build_config(ToyConfig, sampler=sampler, num_inference_steps=steps)
+    policy = ScriptedPolicy(config).double().eval()
+    obs = policy.normalize_obs(make_obs(3, config, generator))
+    seed = 1234
+    ours = policy.sample(obs, generator=torch.Generator().manual_seed(seed))
+
+    z = torch.randn((steps + 1, 3, config.horizon, 10), generator=torch.Generator().manual_seed(seed), dtype=torch.float64)
+    draws = iter(z[1:])
+    monkeypatch.setattr(scheduling_ddpm, "randn_tensor", lambda *args, **kwargs: next(draws))
+    scheduler = make_scheduler(config)
+    scheduler.set_timesteps(steps)
+    # diffusers does its scalar arithmetic in float32; lift it to float64 to compare tightly
+    scheduler.alphas_cumprod = scheduler.alphas_cumprod.double()
+    scheduler.one = scheduler.final_alpha_cumprod = torch.tensor(1.0, dtype=torch.float64)
+    x = z[0]
+    cond = policy.encode_obs(obs)
+    for i, t in enumerate(scheduler.timesteps):
+        eps = policy.denoise_with_cond(cond, x, t.expand(3))
+        x = scheduler.step(eps, t, x).prev_sample
+        if sampler == "ddpm" and t == 0:
+            next(draws)  # diffusers adds no noise at t = 0; our loop draws (and multiplies by 0) one
+    torch.testing.assert_close(ours, x, rtol=1e-10, atol=1e-10)
+
+
+def test_training_lowers_the_loss_and_predict_action(generator):
+    torch.manual_seed(0)
+    config = ToyConfig()
+    policy = ToyPolicy(config)
+    policy.set_normalizer(PositionNormalizer((0.0, 0.0, 0.8), 0.3))
+    batch = {"obs": make_obs(8, config, generator), "action": make_action(8, config, generator)}
+
+    # the loss over 16 fixed draws of noise and step per sample: a low-variance estimate
+    big = {"obs": {k: v.repeat(16, *[1] * (v.ndim - 1)) for k, v in batch["obs"].items()}, "action": batch["action"].repeat(16, 1, 1)}
+
+    def loss_at_fixed_noise():
+        torch.manual_seed(42)
+        with torch.no_grad():
+            return policy.compute_loss(big).item()
+
+    before = loss_at_fixed_noise()
+    optimiser = torch.optim.Adam(policy.parameters(), lr=3e-3)
+    for _ in range(80):
+        optimiser.zero_grad()
+        policy.compute_loss(batch).backward()
+        optimiser.step()
+    after = loss_at_fixed_noise()
+    assert after < 0.85 * before, (before, after)
+
+    policy.eval()
+    obs = batch["obs"]
+    for sampler, steps in [("ddim", 16), ("ddpm", 100)]:
+        policy.set_sampler(sampler)
+        assert policy.sampling_tables(torch.device('cpu'), torch.float32)[0].shape == (steps,)
+        action = policy.predict_action(obs, generator=torch.Generator().manual_seed(3))
+        assert action.shape == (8, config.n_action_steps, 10) and torch.isfinite(action).all()
+        rot = rot6d_to_matrix(action[..., 3:9])
+        torch.testing.assert_close(action[..., 3:6], rot[..., 0])
+        torch.testing.assert_close(action[..., 6:9], rot[..., 1])
+        again = policy.predict_action(obs, generator=torch.Generator().manual_seed(3))
+        assert torch.equal(action, again)
+        other = policy.predict_action(obs, generator=torch.Generator().manual_seed(4))
+        assert not torch.allclose(action, other)
+    # alignment: the executed actions are steps T-1 .. T-1+n_action_steps-1 of the chunk
+    chunk = policy.unnormalize_action(policy.sample(policy.normalize_obs(obs), torch.Generator().manual_seed(3)))
+    T = config.n_obs_steps
+    action = policy.predict_action(obs, generator=torch.Generator().manual_seed(3))
+    torch.testing.assert_close(action[..., :3], chunk[:, T - 1 : T - 1 + config.n_action_steps, :3])
+    torch.testing.assert_close(action[..., 9], chunk[:, T - 1 : T - 1 + config.n_action_steps, 9])
+
+
+def test_denoise_is_encode_then_denoise_with_cond(generator):
+    torch.manual_seed(0)
+    config = ToyConfig()
+    policy = ToyPolicy(config).eval()
+    obs = make_obs(2, config, generator)
+    noisy = torch.randn(2, config.horizon, 10, generator=generator)
+    k = torch.tensor([5, 60])
+    expected = policy.denoise_with_cond(policy.encode_obs(policy.check_obs(obs)), noisy, k)
+    torch.testing.assert_close(policy.denoise(obs, noisy, k), expected)
+    with pytest.raises(ValueError, match=r"noisy_action: expected shape \(B, 8, 10\)"):
+        policy.denoise(obs, noisy[:, :4], k)
+
+
+def test_set_sampler_survives_save_and_load(tmp_path, generator, monkeypatch):
+    from isp.policies import base
+
+    monkeypatch.setitem(base._REGISTRY, ToyPolicy.name, ToyPolicy)
+    monkeypatch.setitem(base._POLICY_MODULES, ToyPolicy.name, __name__)
+    torch.manual_seed(0)
+    policy = ToyPolicy(ToyConfig()).eval()
+    policy.set_sampler("ddpm", 20)
+    policy.save_pretrained(tmp_path / "ckpt")
+    loaded = base.load_policy(tmp_path / "ckpt")
+    assert loaded.config.sampler == "ddpm" and loaded.sampling_tables(torch.device('cpu'), torch.float32)[0].shape == (20,)
+    obs = make_obs(2, policy.config, generator)
+    a = policy.predict_action(obs, generator=torch.Generator().manual_seed(0))
+    b = loaded.predict_action(obs, generator=torch.Generator().manual_seed(0))
+    assert torch.equal(a, b)
+
+
+def test_ema_matches_hand_computation():
+    model = nn.Linear(2, 1, bias=False)
+    model.register_buffer("stat", torch.zeros(1))
+    with torch.no_grad():
+        model.weight.fill_(1.0)
+    ema = EMA(model, power=0.75, max_decay=0.9999)
+    expected = torch.ones(1, 2)
+    for n, value in enumerate([2.0, 4.0, -1.0, 3.0], start=1):
+        with torch.no_grad():
+            model.weight.fill_(value)
+            model.stat.fill_(n)
+        k = n - 1
+        decay = 0.0 if k == 0 else 1 - (1 + k) ** -0.75
+        assert ema.update(model) == pytest.approx(decay, abs=1e-15)
+        expected = decay * expected + (1 - decay) * value
+        torch.testing.assert_close(ema.module.weight, expected)
+        assert ema.module.stat.item() == n
+    assert ema.decay(10**9) == 0.9999 and ema.decay(1) == 0.0
+    assert not ema.module.weight.requires_grad
+
+    state = ema.state_dict()
+    assert state["ema_step"].item() == 4
+    other = EMA(nn.Linear(2, 1, bias=False).requires_grad_(True))
+    other.module.register_buffer("stat", torch.zeros(1))
+    other.load_state_dict(state)
+    assert other.step == 4
+    torch.testing.assert_close(other.module.weight, expected)
+    target = nn.Linear(2, 1, bias=False)
+    target.register_buffer("stat", torch.zeros(1))
+    ema.copy_to(target)
+    torch.testing.assert_close(target.weight, expected)
