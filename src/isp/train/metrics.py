@@ -1,0 +1,83 @@
+"""Run logs: ``metrics.jsonl`` (one JSON object per line), TensorBoard, optionally W&B.
+
+Every record has ``kind`` ("train", "epoch", "eval"), ``step`` (optimiser steps done), ``epoch``
+and ``time`` (seconds since the run started, summed over resumptions) plus its values
+(``train/loss``, ``lr``, ``val/loss``, ``eval/success_rate``, ...). On resume the records past the
+checkpoint's step are dropped, so the log matches the weights.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+from isp.atomic import atomic_write_text
+from isp.errors import ConfigError
+
+METRICS_FILE = "metrics.jsonl"
+TENSORBOARD_DIR = "tensorboard"
+
+
+def read_metrics(run_dir: Path) -> list[dict[str, Any]]:
+    """All records of ``metrics.jsonl`` (a torn last line from a kill is skipped)."""
+    path = Path(run_dir) / METRICS_FILE
+    if not path.is_file():
+        return []
+    records = []
+    for line in path.read_text().splitlines():
+        line = line.strip()
+        if not line:
+            continue
+        try:
+            records.append(json.loads(line))
+        except json.JSONDecodeError:
+            continue
+    return records
+
+
+def truncate_metrics(run_dir: Path, step: int, epoch: int) -> None:
+    """Keep the records written up to the checkpoint at (``step``, ``epoch``): what a resume replays is dropped."""
+    records = [r for r in read_metrics(run_dir) if r.get("step", 0) <= step and r.get("epoch", 0) < epoch]
+    atomic_write_text(Path(run_dir) / METRICS_FILE, "".join(json.dumps(r) + "\n" for r in records))
+
+
+class MetricsLogger:
+    """Appends to ``metrics.jsonl`` and mirrors scalars to TensorBoard (and W&B when asked)."""
+
+    def __init__(self, run_dir: Path, resume_step: int | None = None, wandb: bool = False, run_name: str | None = None,
+                 config: dict[str, Any] | None = None):
+        from torch.utils.tensorboard import SummaryWriter
+
+        self.run_dir = Path(run_dir)
+        self._file = open(self.run_dir / METRICS_FILE, "a", encoding="utf-8")
+        self._tb = SummaryWriter(str(self.run_dir / TENSORBOARD_DIR), purge_step=resume_step)
+        self._wandb = None
+        if wandb:
+            try:
+                import wandb as wandb_module
+            except ImportError:
+                raise ConfigError("train.wandb=true needs the wandb package: pip install 'isp[wandb]'") from None
+            self._wandb = wandb_module.init(project=os.environ.get("WANDB_PROJECT", "isp"), name=run_name,
+                                            config=config, dir=str(self.run_dir), resume="allow")
+
+    def log(self, kind: str, step: int, epoch: int, time: float, values: dict[str, Any]) -> None:
+        record = {"kind": kind, "step": step, "epoch": epoch, "time": round(time, 3), **values}
+        self._file.write(json.dumps(record) + "\n")
+        self._file.flush()
+        for key, value in values.items():
+            if isinstance(value, (int, float)) and not isinstance(value, bool):
+                self._tb.add_scalar(key, value, step)
+        if self._wandb is not None:
+            self._wandb.log({k: v for k, v in values.items() if isinstance(v, (int, float))}, step=step)
+
+    def flush(self) -> None:
+        self._file.flush()
+        self._tb.flush()
+
+    def close(self) -> None:
+        self._file.close()
+        self._tb.close()
+        if self._wandb is not None:
+            self._wandb.finish()
