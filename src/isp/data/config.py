@@ -85,6 +85,11 @@ class DataConfig:
             raise ConfigError(f"DataConfig needs 1 <= n_action_steps <= horizon, got {self.n_action_steps} (horizon {self.horizon})")
         if self.pad_after is not None and self.pad_after < 0:
             raise ConfigError(f"DataConfig.pad_after must be >= 0 or None, got {self.pad_after}")
+        if self.resolved_pad_after > self.horizon - self.n_obs_steps:
+            raise ConfigError(
+                f"DataConfig.pad_after ({self.resolved_pad_after}) must be <= horizon - n_obs_steps "
+                f"({self.horizon - self.n_obs_steps}) so that the current observation is a real step"
+            )
         if not 0.0 <= self.val_fraction < 1.0:
             raise ConfigError(f"DataConfig.val_fraction must be in [0, 1), got {self.val_fraction}")
         if self.rotation_max_tries < 1:
