@@ -38,6 +38,8 @@ __all__ = [
     "wigner_D_list",
     "wigner_D_blocks",
     "flat_wigner",
+    "rotate_sphere_coefficients",
+    "rotate_so3_coefficients",
 ]
 
 
@@ -182,3 +184,18 @@ def flat_wigner(R: torch.Tensor, lmax: int) -> torch.Tensor:
     """
     blocks = wigner_D_list(R, lmax)
     return torch.cat([math.sqrt(2 * l + 1) * D.flatten(-2) for l, D in enumerate(blocks)], -1)
+
+
+def rotate_sphere_coefficients(c: torch.Tensor, R: torch.Tensor, lmax: int) -> torch.Tensor:
+    """(..., (lmax+1)^2) SH coefficients, one rotation R (3, 3) -> ``D(R) c`` (the signal f(R^-1 x))."""
+    return c @ wigner_D_blocks(R.to(c), lmax).transpose(-1, -2)
+
+
+def rotate_so3_coefficients(F: torch.Tensor, R: torch.Tensor, lmax: int) -> torch.Tensor:
+    """(..., so3_dim(lmax)) flat SO(3) coefficients, one rotation R (3, 3) -> ``D^l(R) F^l`` per block
+    (the signal f(R^-1 g), left translation)."""
+    blocks = []
+    for l, (s, D) in enumerate(zip(so3_block_slices(lmax), wigner_D_list(R.to(F), lmax))):
+        d = 2 * l + 1
+        blocks.append((D @ F[..., s].unflatten(-1, (d, d))).flatten(-2))
+    return torch.cat(blocks, -1)
