@@ -28,11 +28,25 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")
 
 
+def check_device(device: str) -> str:
+    """``device`` if torch can run on it here, else ConfigError."""
+    try:
+        parsed = torch.device(device)
+    except RuntimeError:
+        raise ConfigError(f"--device {device!r}: not a torch device (cpu, cuda, cuda:1, ...)") from None
+    if parsed.type == "cuda":
+        if not torch.cuda.is_available():
+            raise ConfigError(f"--device {device}: CUDA is not available on this machine")
+        if parsed.index is not None and parsed.index >= torch.cuda.device_count():
+            raise ConfigError(f"--device {device}: this machine has {torch.cuda.device_count()} CUDA device(s)")
+    elif parsed.type != "cpu":
+        raise ConfigError(f"--device {device}: only cpu and cuda are supported")
+    return device
+
+
 def build_server(args: argparse.Namespace) -> PolicyServer:
     """Load the checkpoint and its camera pipeline; every problem is an ISPError naming the file."""
-    device = str(args.device)
-    if device.startswith("cuda") and not torch.cuda.is_available():
-        raise ConfigError(f"--device {device}: CUDA is not available on this machine")
+    device = check_device(str(args.device))
     if args.threads is not None:
         torch.set_num_threads(args.threads)
     payload = read_checkpoint(args.checkpoint)

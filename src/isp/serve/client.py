@@ -11,6 +11,7 @@ here and the inference time (and queueing) reported by the server.
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import threading
 import time
@@ -51,15 +52,17 @@ class PolicyClient:
         self.url = url
         self.timeout = timeout
         headers = {"Authorization": f"Bearer {token}"} if token else None
+        self._stack = contextlib.ExitStack()
         try:
-            self._ws: ClientConnection = connect(
+            # entered as a context manager: websockets >= 17.1 deprecates bare connect()
+            self._ws: ClientConnection = self._stack.enter_context(connect(
                 url,
                 additional_headers=headers,
                 compression=None,
                 max_size=16 * 2**20,
                 open_timeout=open_timeout,
                 proxy=None,
-            )
+            ))
         except InvalidStatus as exc:
             body = exc.response.body.decode(errors="replace").strip()
             raise ServeConnectionError(f"{url}: server refused the connection: HTTP {exc.response.status_code}: {body}") from None
@@ -108,7 +111,7 @@ class PolicyClient:
         )
 
     def close(self) -> None:
-        self._ws.close()
+        self._stack.close()
 
     def __enter__(self) -> "PolicyClient":
         return self
@@ -129,7 +132,7 @@ class PolicyClient:
                 self._ws.send(payload)
                 raw = self._ws.recv(timeout=self.timeout)
             except TimeoutError:
-                self._ws.close()
+                self.close()
                 raise ServeConnectionError(f"{self.url}: no reply to {message['type']!r} within {self.timeout} s; connection closed") from None
             except ConnectionClosed as exc:
                 raise ServeConnectionError(f"{self.url}: {_describe_close(exc)}") from None

@@ -13,6 +13,8 @@ action i is due at t_obs + i dt (dt = 1 / rate_hz), matching the policy's conven
 4. starts the next request in the background once at most ``lead`` actions are left, with
    ``lead = ceil(latency / dt) + margin_steps`` and ``latency`` the longest of the last few measured
    request times (initially ``latency_estimate``), so the next chunk lands before this one ends.
+   With one request in flight at a time this hides latencies up to about half a chunk
+   (n_action_steps dt / 2); beyond that the loop starves between chunks but is never late.
 
 ``clock`` and ``sleep`` are injectable (a fake clock makes the loop deterministic in tests), and
 so is the requester (the background worker).
@@ -203,8 +205,8 @@ class ChunkExecutor:
             tick += 1
             deadline = start + tick * self.dt
             now = self.clock()
-            if now > deadline + self.dt:  # fell behind by more than a tick: skip the missed ticks
-                missed = math.floor((now - deadline) / self.dt)
+            if now > deadline + self.dt / 2:  # this tick's slot is lost: skip to the next future one
+                missed = math.ceil((now - deadline) / self.dt)
                 self.stats.overruns += missed
                 tick += missed
                 deadline = start + tick * self.dt

@@ -1,0 +1,245 @@
+"""The policy server against bad input and load; every test talks to a server on a free loopback port."""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+import urllib.request
+
+import msgpack
+import numpy as np
+import pytest
+from websockets.exceptions import ConnectionClosed
+from websockets.sync.client import connect
+
+from conftest import make_frame
+from isp.errors import ConfigError
+from isp.serve import protocol
+from isp.serve.client import PolicyClient
+from isp.serve.protocol import ProtocolError, RemoteError, ServeConnectionError
+from isp.serve.server import PolicyServer, ServerThread, is_loopback
+from isp.serve.session import SeededAgent
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(0)
+
+
+def raw(url):
+    return connect(url, compression=None, proxy=None, max_size=None)
+
+
+def wait_for(predicate, timeout=5.0):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(0.01)
+    return False
+
+
+def test_health_and_metadata(server, policy):
+    with PolicyClient(server.url) as client:
+        health = client.health()
+        assert health["status"] == "ok" and health["sessions"] == 1
+        meta = client.metadata
+    config = policy.config
+    assert meta["policy"] == policy.name
+    assert (meta["n_obs_steps"], meta["n_action_steps"]) == (config.n_obs_steps, config.n_action_steps)
+    assert meta["action"]["shape"] == [config.n_action_steps, 10]
+    assert meta["action"]["layout"] == {"position": [0, 3], "rot6d": [3, 9], "gripper": [9, 10]}
+    assert meta["observation"]["eef_quat"]["shape"] == [4]
+    assert meta["image_preprocessing"]["camera"] == {"crop": None, "resize": None, "interpolation": "area"}
+    assert meta["image_preprocessing"]["policy_image_shape"] == list(config.image_shape)
+    # plain HTTP health check, for load balancers and curl
+    with urllib.request.urlopen(f"http://127.0.0.1:{server.server.port}/health", timeout=5) as response:
+        assert json.loads(response.read())["status"] == "ok"
+
+
+def test_actions_match_in_process_agent(server, policy, rng):
+    frames = [make_frame(rng) for _ in range(3)]
+    reference = SeededAgent(policy)
+    reference.reset(seed=7)
+    expected = [reference.act(f) for f in frames]
+    with PolicyClient(server.url) as client:
+        client.reset(seed=7)
+        got = [client.get_action(f) for f in frames]
+        latency = client.latency
+    for e, g in zip(expected, got):
+        assert g.shape == (policy.config.n_action_steps, 10)
+        np.testing.assert_array_equal(g, e)
+    assert latency.count == 3 and latency.last_rtt_ms >= latency.last_inference_ms > 0
+
+
+def test_history_is_per_session(server, policy, rng):
+    frames_a = [make_frame(rng) for _ in range(3)]
+    frames_b = [make_frame(rng) for _ in range(3)]
+    expected = []
+    for seed, frames in ((1, frames_a), (2, frames_b)):
+        agent = SeededAgent(policy)
+        agent.reset(seed)
+        expected.append([agent.act(f) for f in frames])
+    with PolicyClient(server.url) as a, PolicyClient(server.url) as b:
+        a.reset(seed=1)
+        b.reset(seed=2)
+        for i in range(3):  # interleaved: each session must only see its own frames
+            np.testing.assert_array_equal(a.get_action(frames_a[i]), expected[0][i])
+            np.testing.assert_array_equal(b.get_action(frames_b[i]), expected[1][i])
+
+
+def test_observe_appends_to_history(server, policy, rng):
+    f1, f2 = make_frame(rng), make_frame(rng)
+    agent = SeededAgent(policy)
+    agent.reset(seed=3)
+    agent.observe(f1)
+    expected = agent.act(f2)
+    with PolicyClient(server.url) as client:
+        client.reset(seed=3)
+        client.observe(f1)
+        np.testing.assert_array_equal(client.get_action(f2), expected)
+
+
+def _bad_frames(rng):
+    good = make_frame(rng)
+    nan = dict(good, eef_pos=np.array([0.0, np.nan, 0.9]))
+    return [
+        ({k: v for k, v in good.items() if k != "gripper_qpos"}, "missing \\['gripper_qpos'\\]"),
+        (dict(good, wrist=good["image"]), "unexpected \\['wrist'\\]"),
+        (dict(good, eef_pos=np.zeros(4)), "'eef_pos'.*shape \\(3,\\).*got shape \\(4,\\)"),
+        (dict(good, image=good["image"].astype(np.float32)), "'image'.*uint8.*float32"),
+        (dict(good, image=good["image"][..., :1]), "'image'.*\\(H, W, 3\\)"),
+        (dict(good, image=good["image"][:40, :40]), "40x40.*smaller than the policy's"),
+        (dict(good, gripper_qpos=np.array([1, 2], np.int64)), "'gripper_qpos'.*float32/float64.*int64"),
+        (nan, "'eef_pos': contains NaN"),
+        (dict(good, eef_quat=np.array([0.0, 0.0, 0.0, 0.5])), "unit quaternion.*norm 0.5"),
+    ]
+
+
+def test_malformed_frames_get_clear_errors_and_session_survives(server, rng):
+    with PolicyClient(server.url) as client:
+        for frame, match in _bad_frames(rng):
+            with pytest.raises(RemoteError, match=match) as info:
+                client.get_action(frame)
+            assert info.value.code == protocol.BAD_REQUEST
+        assert client.get_action(make_frame(rng)).shape[1] == 10  # same connection still serves
+
+
+def test_malformed_messages(server, rng):
+    with raw(server.url) as ws:
+        def ask(payload):
+            ws.send(payload)
+            return msgpack.unpackb(ws.recv(timeout=10))
+
+        assert "not valid msgpack" in ask(b"\xc1garbage")["message"]
+        assert "unknown message type 'fly'" in ask(msgpack.packb({"type": "fly"}))["message"]
+        assert "'seed' must be an integer" in ask(msgpack.packb({"type": "reset", "seed": "x"}))["message"]
+        assert "'obs' must be a map" in ask(msgpack.packb({"type": "infer", "obs": [1, 2]}))["message"]
+        ws.send("a text frame")
+        assert "text frame" in msgpack.unpackb(ws.recv(timeout=10))["message"]
+        lying = protocol.encode_array(np.zeros(3))
+        lying["shape"] = [300, 300]
+        frame = {k: protocol.encode_array(v) for k, v in make_frame(rng).items()}
+        reply = ask(protocol.pack({"type": "infer", "obs": dict(frame, eef_pos=lying)}))
+        assert reply["code"] == "bad_request" and "do not match shape (300, 300)" in reply["message"]
+        assert ask(protocol.pack({"type": "infer", "id": 5, "obs": frame}))["type"] == "action"
+
+
+def test_oversized_payload_closes_only_that_connection(policy, rng):
+    with ServerThread(PolicyServer(policy, max_payload=64 * 1024)) as server:
+        big = make_frame(rng, size=224)  # 150 kB image
+        with raw(server.url) as ws:
+            ws.send(protocol.pack({"type": "infer", "obs": big}))
+            with pytest.raises(ConnectionClosed) as info:
+                ws.recv(timeout=10)
+            assert info.value.rcvd.code == 1009
+        with PolicyClient(server.url) as client:
+            with pytest.raises(ProtocolError, match="exceeds the server's limit of 65536 bytes"):
+                client.get_action(big)  # refused before sending
+            assert client.get_action(make_frame(rng)).shape[1] == 10
+        assert wait_for(lambda: server.call(lambda: len(server.server.sessions)) == 0)
+
+
+def test_disconnect_mid_request(server, rng):
+    frame = protocol.pack({"type": "infer", "obs": make_frame(rng)})
+    for _ in range(3):
+        with raw(server.url) as ws:
+            ws.send(frame)  # and gone before the reply
+    assert wait_for(lambda: server.call(lambda: len(server.server.sessions)) == 0)
+    with PolicyClient(server.url) as client:
+        assert client.get_action(make_frame(rng)).shape[1] == 10
+
+
+def test_second_request_in_flight_is_busy(server, rng):
+    frame = protocol.pack({"type": "infer", "id": 1, "obs": make_frame(rng)})
+    with raw(server.url) as ws:
+        ws.send(frame)
+        ws.send(frame)
+        replies = [msgpack.unpackb(ws.recv(timeout=30)) for _ in range(2)]
+    assert sorted(r["type"] for r in replies) == ["action", "error"]
+    assert next(r for r in replies if r["type"] == "error")["code"] == "busy"
+
+
+def test_sixteen_clients_at_once(server, policy, rng):
+    frames = [make_frame(rng)]
+    expected = {}
+    for seed in range(16):
+        agent = SeededAgent(policy)
+        agent.reset(seed)
+        expected[seed] = [agent.act(f) for f in frames]
+    results, errors = {}, []
+
+    def robot(seed):
+        try:
+            with PolicyClient(server.url) as client:
+                client.reset(seed=seed)
+                results[seed] = [client.get_action(f) for f in frames]
+        except Exception as exc:  # collected and reported below
+            errors.append(exc)
+
+    threads = [threading.Thread(target=robot, args=(s,)) for s in range(16)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(timeout=60)
+    assert not errors, errors
+    for seed in range(16):
+        for got, want in zip(results[seed], expected[seed]):
+            np.testing.assert_array_equal(got, want)
+    assert wait_for(lambda: server.call(lambda: len(server.server.sessions)) == 0)
+
+
+def test_session_cap(policy, rng):
+    with ServerThread(PolicyServer(policy, max_sessions=2)) as server:
+        a, b = PolicyClient(server.url), PolicyClient(server.url)
+        with pytest.raises(ServeConnectionError, match="HTTP 503: server full: 2 sessions"):
+            PolicyClient(server.url)
+        a.close()
+        assert wait_for(lambda: server.call(lambda: len(server.server.sessions)) == 1)
+        with PolicyClient(server.url) as c:
+            assert c.get_action(make_frame(rng)).shape[1] == 10
+        b.close()
+
+
+def test_token(policy, rng):
+    with ServerThread(PolicyServer(policy, token="s3cret")) as server:
+        for token in (None, "wrong"):
+            with pytest.raises(ServeConnectionError, match="HTTP 401: missing or wrong token"):
+                PolicyClient(server.url, token=token)
+        with PolicyClient(server.url, token="s3cret") as client:
+            assert client.get_action(make_frame(rng)).shape[1] == 10
+
+
+def test_token_required_beyond_loopback(policy):
+    assert is_loopback("127.0.0.1") and is_loopback("::1") and is_loopback("localhost")
+    assert not is_loopback("0.0.0.0") and not is_loopback("") and not is_loopback("robot.lab")
+    for host in ("0.0.0.0", "192.168.1.20", "robot-server.local"):
+        with pytest.raises(ConfigError, match="--token is required"):
+            PolicyServer(policy, host=host)
+
+
+def test_unseeded_sampling_needs_no_generator(server, rng):
+    with PolicyClient(server.url) as client:
+        client.reset()
+        assert np.isfinite(client.get_action(make_frame(rng))).all()
