@@ -6,12 +6,15 @@ Entry points: :func:`build_datasets` (train / val datasets split by episode and 
 :func:`write_robomimic_file`.
 """
 
+from isp.data.checks import check, inspect
 from isp.data.config import DataConfig
 from isp.data.dataset import SequenceDataset, build_datasets, fit_normalizer, split_episodes
 from isp.data.loader import EpochDataLoader, EpochSampler, make_dataloader
 from isp.data.synthetic import write_robomimic_file
 
 __all__ = [
+    "check",
+    "inspect",
     "DataConfig",
     "SequenceDataset",
     "build_datasets",

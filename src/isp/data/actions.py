@@ -20,8 +20,11 @@ import numpy as np
 
 from isp.geometry.rotations import matrix_to_rot6d, rotvec_to_matrix
 
-#: how a problem with a delta-action file is phrased (the CLI and the loader use it)
-DELTA_ADVICE = "delta (relative) actions; convert them to absolute actions with `isp convert-delta IN OUT`"
+
+
+def delta_advice(path: str) -> str:
+    """How the refusal of a delta-action file is phrased (the loader and ``isp data check``)."""
+    return f"delta (relative) actions; convert them to absolute actions with `isp convert-delta {path} OUT.hdf5`"
 
 # robosuite defaults when the flag is absent: OSC and IK controllers take delta input.
 _POSE_CONTROLLER_MARKERS = ("OSC", "IK")

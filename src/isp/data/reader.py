@@ -20,7 +20,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from isp.data.actions import DELTA_ADVICE, actions_to_10d, controller_mode, rot6d_orthonormality_error
+from isp.data.actions import actions_to_10d, controller_mode, delta_advice, rot6d_orthonormality_error
 from isp.errors import DatasetError
 
 QUAT_TOLERANCE = 1e-3
@@ -45,6 +45,7 @@ class FileLayout:
     controller: str  # "absolute", "delta" or "unknown" (from env_args)
     env_args: dict | None
     problems: list[str] = field(default_factory=list)
+    bad_demos: set[str] = field(default_factory=set)  # demos with structure problems (values not readable)
 
 
 def natural_key(name: str) -> list:
@@ -173,6 +174,7 @@ def scan_file(
         grp = data.get(name)
         if not isinstance(grp, h5py.Group):
             problems.append(f"{path}: {name}: missing group")
+            layout.bad_demos.add(name)
             continue
         groups[name] = grp
     has_10d = [name for name, grp in groups.items() if _dataset(grp, "actions_10d") is not None]
@@ -181,11 +183,14 @@ def scan_file(
         problems.append(f"{path}: {missing}/actions_10d: missing key ({len(has_10d)} of {len(groups)} demos have it)")
     layout.action_source = "actions_10d" if has_10d else "actions"
     for name, grp in groups.items():
+        before = len(problems)
         length = _scan_demo(problems, path, name, grp, obs_keys, layout)
         layout.lengths.append(length if length is not None else 0)
+        if len(problems) > before:
+            layout.bad_demos.add(name)
     if layout.action_dim == 7 and layout.action_source == "actions":
         if layout.controller == "delta":
-            problems.insert(0, f"{path}: data/env_args: the controller takes {DELTA_ADVICE}")
+            problems.insert(0, f"{path}: data/env_args: the controller takes {delta_advice(path)}")
         elif layout.controller == "unknown" and action_format != "absolute":
             problems.insert(
                 0,

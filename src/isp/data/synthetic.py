@@ -72,7 +72,7 @@ def write_robomimic_file(
     n_demos: int = 4,
     length: int | tuple[int, int] = (30, 50),
     image_size: int | tuple[int, int] = 84,
-    actions: str = "both",
+    actions: str | None = None,
     delta: bool = False,
     env_args: dict | None = None,
     seed: int = 0,
@@ -89,14 +89,17 @@ def write_robomimic_file(
         image_size: eye-in-hand image (H, W) (or one int for square images), random uint8 HWC.
         actions: ``"both"`` = 7-D absolute ``actions`` [pos, rotvec, gripper] and ``actions_10d``
             [pos, R[:, 0], R[:, 1], gripper]; ``"7d"`` or ``"10d"`` = only ``actions`` in that layout.
+            Default: ``"7d"`` for a delta file, ``"both"`` otherwise.
         delta: declare the controller as delta in ``env_args`` (the values stay absolute; this
             exercises the loader's refusal of delta files).
         env_args: replaces the generated ``env_args`` (``{}`` writes none).
         next_obs: also write ``next_obs/<key>`` (observations shifted by one step) as robomimic does.
         compression: h5py compression of every dataset (``"gzip"``, ``"lzf"`` or ``None``).
-        valid_fraction: the last ``round(valid_fraction * n_demos)`` demos form ``mask/valid``, the
-            others ``mask/train``.
+        valid_fraction: the last ``max(1, round(valid_fraction * n_demos))`` demos form
+            ``mask/valid`` and the others ``mask/train`` (no ``valid`` mask for a single demo or
+            ``valid_fraction=0``).
     """
+    actions = ("7d" if delta else "both") if actions is None else actions
     if actions not in ACTION_LAYOUTS:
         raise ValueError(f"actions must be one of {ACTION_LAYOUTS}, got {actions!r}")
     path = Path(path)
@@ -142,8 +145,9 @@ def write_robomimic_file(
                     demo.create_dataset(f"next_obs/{key}", data=value[np.minimum(np.arange(L) + 1, L - 1)], **kw)
             total += L
         data.attrs["total"] = total
-        n_valid = int(round(valid_fraction * n_demos))
+        n_valid = max(1, int(round(valid_fraction * n_demos))) if valid_fraction > 0 and n_demos > 1 else 0
         mask = f.create_group("mask")
         mask.create_dataset("train", data=np.array(names[: n_demos - n_valid], dtype="S"))
-        mask.create_dataset("valid", data=np.array(names[n_demos - n_valid :], dtype="S"))
+        if n_valid:
+            mask.create_dataset("valid", data=np.array(names[n_demos - n_valid :], dtype="S"))
     return path

@@ -1,0 +1,75 @@
+"""``isp data info FILE`` and ``isp data check FILE``.
+
+``check`` prints every problem on its own line to stderr and exits 1 (0 when the file is usable);
+a file that cannot be read as robomimic at all exits 2 through the top-level CLI.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from isp.data.checks import check, inspect
+from isp.data.config import DEFAULT_OBS_KEYS
+from isp.errors import ConfigError
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    sub = parser.add_subparsers(dest="data_command", metavar="ACTION", required=True)
+    info = sub.add_parser("info", help="demos, steps, keys, shapes, action kind and env of a file")
+    info.add_argument("file")
+    info.add_argument("--json", action="store_true", help="print the description as JSON")
+    info.add_argument("--obs-key", action="append", default=[], metavar="OURS=THEIRS", help="observation key mapping")
+    chk = sub.add_parser("check", help="validate everything the loader relies on")
+    chk.add_argument("file")
+    chk.add_argument("--filter-key", default=None, help="check only the demos of this robomimic mask")
+    chk.add_argument("--absolute", action="store_true", help="treat 7-D actions of a file without controller config as absolute")
+    chk.add_argument("--obs-key", action="append", default=[], metavar="OURS=THEIRS", help="observation key mapping, e.g. image=agentview_image")
+
+
+def _obs_keys(pairs: list[str]) -> dict[str, str]:
+    keys = dict(DEFAULT_OBS_KEYS)
+    for pair in pairs:
+        ours, sep, theirs = pair.partition("=")
+        if not sep or ours not in keys or not theirs:
+            raise ConfigError(f"--obs-key {pair!r}: expected OURS=THEIRS with OURS one of {sorted(keys)}")
+        keys[ours] = theirs
+    return keys
+
+
+def run(args: argparse.Namespace) -> int:
+    keys = _obs_keys(args.obs_key)
+    if args.data_command == "info":
+        info = inspect(args.file, keys)
+        if args.json:
+            print(json.dumps(info, indent=2))
+        else:
+            print(_format_info(info))
+        return 0
+    problems = check(args.file, keys, args.filter_key, "absolute" if args.absolute else "auto")
+    if problems:
+        for line in problems:
+            print(line, file=sys.stderr)
+        print(f"{args.file}: {len(problems)} problem(s)", file=sys.stderr)
+        return 1
+    info = inspect(args.file, keys)
+    print(f"{args.file}: ok ({info['n_demos']} demos, {info['n_steps']} steps, actions {info['action_kind']})")
+    return 0
+
+
+def _format_info(info: dict) -> str:
+    lines = [
+        f"file:      {info['path']}",
+        f"env:       {info['env_name']} (controller: {info['controller']})",
+        f"demos:     {info['n_demos']}  steps: {info['n_steps']}  length min/mean/max: "
+        f"{info['length_min']}/{info['length_mean']:.1f}/{info['length_max']}",
+        f"actions:   {info['action_kind']}",
+        f"demo keys: {', '.join(info['demo_keys'])}",
+        "obs:",
+    ]
+    for key, item in sorted(info["obs"].items()):
+        lines.append(f"  {key:32s} {str(tuple(item['step_shape'])):16s} {item['dtype']}")
+    masks = ", ".join(f"{k} ({v} demos)" for k, v in info["masks"].items()) or "none"
+    lines.append(f"masks:     {masks}")
+    return "\n".join(lines)
