@@ -288,7 +288,21 @@ class Trainer:
         return {"epoch": self.epoch, "step": self.step, "run": self.run_dir.name, "ema": self.ema is not None,
                 "dataset": str(self.config.data.path)}
 
+    def _check_replicas(self) -> None:
+        """Data-parallel processes must hold the same weights; a divergence is a bug, never saved."""
+        if not self.ctx.enabled:
+            return
+        import torch.distributed as dist
+
+        flat = torch.cat([p.detach().double().flatten() for p in self.policy.parameters()])
+        mine = torch.stack([flat.sum(), flat.square().sum(), (flat * torch.arange(len(flat), device=flat.device)).sum()])
+        gathered = [torch.empty_like(mine) for _ in range(self.ctx.world_size)]
+        dist.all_gather(gathered, mine)
+        if any(not torch.equal(g, gathered[0]) for g in gathered):
+            raise RuntimeError(f"data-parallel replicas diverged at step {self.step}: weight checksums {[g.tolist() for g in gathered]}")
+
     def _save_latest(self, finished: bool = False) -> Path:
+        self._check_replicas()
         rngs = self._gather_rng()
         path = self.ckpt_root / LATEST
         if self.ctx.is_main:
@@ -411,7 +425,6 @@ class Trainer:
         self._bar = None
         best = self.top_k.best
         if ctx.is_main:
-            write_report(self.run_dir, status="finished", extra=self.report_info)
             self.say(f"[train] done: {self.step} steps in {self.elapsed() / 60:.1f} min; run directory {self.run_dir}")
         return TrainResult(self.run_dir, self.step, self.epoch, best.success if best else self._last_success,
                            self.ckpt_root / LATEST, self.elapsed())

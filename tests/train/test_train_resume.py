@@ -1,0 +1,78 @@
+"""A run killed with SIGKILL and resumed ends with the same weights as an uninterrupted run."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import time
+
+import pytest
+import safetensors.torch
+import torch
+
+from trainhelpers import cli_command, cli_env, make_dataset, run_cli
+
+EPOCHS = 8
+ARGS = [
+    "train.rollout_every=0", f"train.epochs={EPOCHS}", "train.batch_size=8", "train.num_workers=0",
+    "data.val_fraction=0.2", "train.checkpoint_every=1", "train.progress=false", "train.lr=3e-3",
+    "train.lr_warmup_steps=5", "train.log_every=3", "data.rotation_augmentation=true", "data.color_jitter=true",
+]
+
+
+def _latest_epoch(run_dir) -> int:
+    try:
+        return json.loads((run_dir / "checkpoints/latest/config.json").read_text())["metadata"]["epoch"]
+    except (FileNotFoundError, json.JSONDecodeError, KeyError):
+        return -1
+
+
+def _final_state(run_dir) -> dict[str, torch.Tensor]:
+    latest = run_dir / "checkpoints/latest"
+    out = {f"ema/{k}": v for k, v in safetensors.torch.load_file(str(latest / "model.safetensors")).items()}
+    out.update(safetensors.torch.load_file(str(latest / "training_state.safetensors")))
+    return out
+
+
+@pytest.mark.slow
+def test_kill_and_resume_matches_uninterrupted_run(tmp_path):
+    data = make_dataset(tmp_path / "demos.hdf5", n_demos=6)
+    common = ["train", "--policy", "tiny_diffusion", "--dataset", str(data), *ARGS]
+
+    straight = tmp_path / "straight"
+    done = run_cli(*common, "--out", str(straight))
+    assert done.returncode == 0, done.stderr[-2000:]
+
+    killed = tmp_path / "killed"
+    proc = subprocess.Popen(cli_command(*common, "--out", str(killed)), env=cli_env(),
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 120
+    while _latest_epoch(killed) < 3 and proc.poll() is None and time.time() < deadline:
+        time.sleep(0.02)
+    time.sleep(0.15)  # into the next epoch: the kill loses part of an epoch
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert proc.returncode == -signal.SIGKILL, f"the run ended before it was killed: {proc.stderr.read()[-2000:]}"
+    state = json.loads((killed / "checkpoints/latest/training_state.json").read_text())["state"]
+    assert 3 <= state["epoch"] < EPOCHS and not state["finished"]
+
+    resumed = run_cli("train", "--resume", str(killed))
+    assert resumed.returncode == 0, resumed.stderr[-2000:]
+    assert f"resumed at epoch {state['epoch']}" in resumed.stdout
+
+    a, b = _final_state(straight), _final_state(killed)
+    assert set(a) == set(b)
+    mismatched = [k for k in a if not torch.equal(a[k], b[k])]
+    assert not mismatched, f"{len(mismatched)} tensors differ, e.g. {mismatched[:5]}"
+    assert any(k.startswith("optimizer.state") for k in a) and "ema/normalizer_scale" in a
+
+    def epoch_losses(run_dir):
+        records = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
+        return [(r["epoch"], r["step"], r["train/loss"], r["val/loss"]) for r in records if r["kind"] == "epoch"]
+
+    assert epoch_losses(straight) == epoch_losses(killed)
+    assert len(epoch_losses(killed)) == EPOCHS
+
+    again = run_cli("train", "--resume", str(killed))
+    assert again.returncode == 2 and "has finished" in again.stderr
