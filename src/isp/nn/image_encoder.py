@@ -93,7 +93,8 @@ class _C8Conv(nn.Module):
     def __init__(self, weight_shape: tuple[int, ...], expansion: torch.Tensor, n_basis: int, padding: int,
                  fan_in: int, n_bias: int | None, generator: torch.Generator | None) -> None:
         super().__init__()
-        self.register_buffer("expansion", expansion.to(torch.get_default_dtype()), persistent=False)
+        # float64 (cast at use), so a model converted to float64 has exact constants
+        self.register_buffer("expansion", expansion.double(), persistent=False)
         self.padding = padding
         # He initialisation of the expanded kernel, sum over inputs and pixels of K^2 ~ 2 (the basis
         # functions have unit norm, so every coefficient adds its square once per input channel).
@@ -104,7 +105,7 @@ class _C8Conv(nn.Module):
 
     def _product(self) -> torch.Tensor:
         """``(rows, n_cols)``: the weight rows (first two weight dims) times the expansion."""
-        return self.weight.flatten(0, 1).flatten(1) @ self.expansion
+        return self.weight.flatten(0, 1).flatten(1) @ self.expansion.to(self.weight.dtype)
 
     def expand(self) -> tuple[torch.Tensor, torch.Tensor | None]:
         """The full conv2d kernel ``(out_ch, in_ch, k, k)`` and bias ``(out_ch,)`` (or None)."""
