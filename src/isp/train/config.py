@@ -28,8 +28,9 @@ RUN_FORMAT = 1
 SCOPES = ("policy", "data", "train")
 #: DataConfig fields copied from the policy config (never set on their own).
 DATA_FROM_POLICY = ("n_obs_steps", "horizon", "n_action_steps", "workspace_center")
-#: DataConfig fields set by the command line (``--dataset``, ``--demos``).
-DATA_FROM_CLI = ("path", "n_demos")
+#: DataConfig fields set by the command line (``--dataset``, ``--demos``) or by the TrainConfig
+#: (the augmentation seed is ``train.seed``; :func:`isp.data.make_dataloader` sets it).
+DATA_FROM_CLI = ("path", "n_demos", "seed")
 #: TrainConfig fields that change how a run executes but not its results: they may differ
 #: between a run and its resumption.
 RUNTIME_KEYS = ("num_workers", "eval_workers", "time_limit_min", "wandb", "device", "progress")
@@ -203,7 +204,7 @@ def split_overrides(overrides: dict[str, str], policy_config_class: type) -> dic
                 if scope == "data" and key in DATA_FROM_POLICY:
                     hint = f" (the data pipeline takes {key!r} from the policy: use policy.{key})"
                 elif scope == "data" and key in DATA_FROM_CLI:
-                    hint = " (use --dataset / --demos)"
+                    hint = " (use --dataset / --demos / train.seed)"
                 raise ConfigError(f"unknown config key {raw_key!r}{hint}; known {scope} keys: {', '.join(sorted(keys[scope]))}")
         else:
             key = raw_key
@@ -235,9 +236,9 @@ def build_run_config(
     routed = split_overrides(overrides or {}, cls.config_class)
     policy_cfg = build_config(cls.config_class, preset, **routed["policy"])
     data_values: dict[str, Any] = {k: getattr(policy_cfg, k) for k in DATA_FROM_POLICY}
-    data_values.update(path=str(Path(dataset).expanduser().resolve()), n_demos=n_demos, **routed["data"])
-    data = config_from_dict(DataConfig, data_values)
     train = config_from_dict(TrainConfig, {**(train_defaults or {}), **routed["train"]})
+    data_values.update(path=str(Path(dataset).expanduser().resolve()), n_demos=n_demos, seed=train.seed, **routed["data"])
+    data = config_from_dict(DataConfig, data_values)
     return RunConfig(policy=policy, preset=preset, policy_config=policy_cfg, data=data, train=train)
 
 

@@ -26,7 +26,7 @@ from torch.utils.data import DataLoader, Dataset, DistributedSampler
 
 from isp.atomic import atomic_write_text
 from isp.errors import CheckpointError, ConfigError, ISPError
-from isp.policies.base import Policy, policy_class
+from isp.policies.base import Policy, policy_class, read_checkpoint
 from isp.policies.ema import EMA
 from isp.train import distributed as dist_utils
 from isp.train.checkpoints import LATEST, TopK, write_checkpoint
@@ -198,30 +198,37 @@ class Trainer:
         self.rollout_every = resolve_rollout_every(tc, self.n_demos) if self.eval_task else 0
 
     def _resolve_eval_task(self) -> str | None:
+        """The simulator task of the rollouts: ``train.eval_task`` (checked even when rollouts are
+        off) or the task of the dataset's environment; None when there are no rollouts."""
         tc = self.train_cfg
-        if tc.rollout_every == 0 or tc.n_eval_episodes == 0:
-            return None
+        self.env_name = dataset_env_name(self.config.data.path)
         if tc.eval_task is not None:
             from isp.sim.tasks import task_spec
 
-            return task_spec(tc.eval_task).name
-        env_name = dataset_env_name(self.config.data.path)
-        if env_name is None:
+            task = task_spec(tc.eval_task).name
+        elif tc.rollout_every == 0 or tc.n_eval_episodes == 0:
+            return None
+        elif self.env_name is None:
             self.say("[train] the dataset names no environment (no env_args): rollouts off (set train.eval_task)")
             return None
-        from isp.sim.tasks import task_for_env_name
+        else:
+            from isp.sim.tasks import task_for_env_name
 
-        try:
-            return task_for_env_name(env_name).name
-        except ConfigError:
-            if tc.rollout_every:
-                raise
-            self.say(f"[train] no simulator task for the dataset's environment {env_name!r}: rollouts off (set train.eval_task)")
-            return None
+            try:
+                task = task_for_env_name(self.env_name).name
+            except ConfigError:
+                if tc.rollout_every:
+                    raise
+                self.say(f"[train] no simulator task for the dataset's environment {self.env_name!r}: rollouts off (set train.eval_task)")
+                return None
+        return None if tc.rollout_every == 0 or tc.n_eval_episodes == 0 else task
 
     def _restore(self) -> None:
         ckpt = latest_checkpoint(self.run_dir)
         self.say(f"[train] resuming from {ckpt} ...")
+        held = read_checkpoint(ckpt)["policy"]
+        if held != self.config.policy:
+            raise CheckpointError(f"{ckpt}: holds a {held!r} policy but the run trains {self.config.policy!r}")
         state = load_state(ckpt, map_location=self.device)
         if state.get("finished"):
             raise CheckpointError(f"{self.run_dir}: the run has finished ({state['epoch']} epochs, {state['step']} steps); nothing to resume")
@@ -286,7 +293,7 @@ class Trainer:
 
     def _metadata(self) -> dict[str, Any]:
         return {"epoch": self.epoch, "step": self.step, "run": self.run_dir.name, "ema": self.ema is not None,
-                "dataset": str(self.config.data.path)}
+                "dataset": str(self.config.data.path), "env_name": self.env_name, "task": self.eval_task or self.train_cfg.eval_task}
 
     def _check_replicas(self) -> None:
         """Data-parallel processes must hold the same weights; a divergence is a bug, never saved."""

@@ -1,0 +1,97 @@
+"""Units of the training workflow: config routing, run-config round trip, state files, top-k, report."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import random
+
+import numpy as np
+import pytest
+import torch
+
+import trainhelpers  # noqa: F401  (registers tiny_diffusion)
+from isp.errors import CheckpointError, ConfigError
+from isp.policies.config import PolicyConfig
+from isp.train.checkpoints import TopK
+from isp.train.config import RunConfig, TrainConfig, build_run_config, resolve_epochs, resolve_rollout_every, split_overrides
+from isp.train.state import load_state, rng_state, save_state, set_rng_state
+
+
+@dataclasses.dataclass
+class _ClashingConfig(PolicyConfig):
+    lr: float = 0.5  # also a TrainConfig field
+
+
+def test_overrides_are_routed_by_scope_and_plain_keys_must_be_unambiguous():
+    routed = split_overrides({"batch_size": "8", "policy.horizon": "4", "val_fraction": "0.1", "train.lr": "1"}, PolicyConfig)
+    assert routed == {"policy": {"horizon": "4"}, "data": {"val_fraction": "0.1"}, "train": {"batch_size": "8", "lr": "1"}}
+    with pytest.raises(ConfigError, match="ambiguous: use one of policy.lr, train.lr"):
+        split_overrides({"lr": "1"}, _ClashingConfig)
+    assert split_overrides({"policy.lr": "1"}, _ClashingConfig)["policy"] == {"lr": "1"}
+    with pytest.raises(ConfigError, match="unknown scope 'model'"):
+        split_overrides({"model.lr": "1"}, PolicyConfig)
+
+
+def test_run_config_defaults_follow_the_paper_and_round_trip(tmp_path):
+    config = build_run_config("tiny_diffusion", tmp_path / "d.hdf5", n_demos=100, overrides={"policy.hidden": "16", "seed": "3"})
+    t = config.train
+    assert (t.lr, t.betas, t.weight_decay, t.lr_scheduler, t.lr_warmup_steps, t.batch_size) == (1e-4, (0.95, 0.999), 1e-6, "cosine", 500, 64)
+    assert (t.ema_power, t.ema_max_decay, t.n_eval_episodes) == (0.75, 0.9999, 50)
+    assert resolve_epochs(t, 100) == 600 and resolve_epochs(t, 200) == 300
+    assert resolve_rollout_every(t, 100) == 10 and resolve_rollout_every(TrainConfig(rollout_every=0), 100) == 0
+    # the data pipeline takes the windows from the policy and the augmentation seed from train.seed
+    assert (config.data.horizon, config.data.n_obs_steps, config.data.seed) == (config.policy_config.horizon, 2, 3)
+    assert config.policy_config.hidden == 16 and config.data.n_demos == 100
+    back = RunConfig.from_dict(json.loads(config.to_json()))
+    assert back.differences(config) == [] and back.to_dict() == config.to_dict()
+    other = dataclasses.replace(config, train=dataclasses.replace(t, lr=2e-4, num_workers=0))
+    assert other.differences(config) == ["train.lr: 0.0002 != 0.0001"]  # num_workers is runtime-only
+
+
+def test_train_config_rejects_bad_values():
+    for kwargs, fragment in [({"batch_size": 0}, "batch_size"), ({"lr": -1.0}, "lr"), ({"device": "tpu"}, "device"),
+                             ({"epochs": 0}, "epochs")]:
+        with pytest.raises(ConfigError, match=fragment):
+            TrainConfig(**kwargs)
+
+
+def test_training_state_round_trip_without_pickle(tmp_path):
+    model = torch.nn.Linear(3, 2)
+    opt = torch.optim.AdamW(model.parameters(), lr=1e-3, betas=(0.9, 0.99))
+    model(torch.randn(4, 3)).sum().backward()
+    opt.step()
+    random.random()
+    np.random.rand()
+    state = {"optimizer": opt.state_dict(), "rng": [rng_state()], "step": 7, "names": ("a", "b"), "none": None}
+    save_state(tmp_path, state)
+    assert b"pickle" not in (tmp_path / "training_state.json").read_bytes()
+    back = load_state(tmp_path)
+    assert back["step"] == 7 and back["names"] == ("a", "b") and back["none"] is None
+    assert back["optimizer"]["param_groups"][0]["betas"] == (0.9, 0.99)
+    assert set(back["optimizer"]["state"]) == {0, 1}
+    for key in ("exp_avg", "exp_avg_sq", "step"):
+        assert torch.equal(back["optimizer"]["state"][0][key], opt.state_dict()["state"][0][key])
+    expected = (torch.rand(3), np.random.rand(3), random.random())
+    set_rng_state(back["rng"][0])
+    got = (torch.rand(3), np.random.rand(3), random.random())
+    assert torch.equal(expected[0], got[0]) and np.array_equal(expected[1], got[1]) and expected[2] == got[2]
+    (tmp_path / "training_state.safetensors").write_bytes(b"\x00" * 10)
+    with pytest.raises(CheckpointError, match="corrupted tensors file"):
+        load_state(tmp_path)
+
+
+def test_top_k_keeps_the_best_and_deletes_the_displaced(tmp_path):
+    source = tmp_path / "latest"
+    source.mkdir()
+    (source / "model.safetensors").write_bytes(b"w")
+    top = TopK(tmp_path, k=2)
+    for epoch, success in [(0, 0.2), (1, 0.6), (2, 0.4), (3, 0.1), (4, 0.6)]:
+        entry, dropped = top.admit(epoch, success)
+        top.materialize(entry, dropped, source)
+    assert [(e.epoch, e.success) for e in top.entries] == [(1, 0.6), (4, 0.6)]
+    assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith("best-")) == [
+        "best-epoch00001-success0.600", "best-epoch00004-success0.600"]
+    assert (tmp_path / "best-epoch00001-success0.600" / "model.safetensors").read_bytes() == b"w"
+    restored = TopK(tmp_path, 2, top.to_list())
+    assert restored.entries == top.entries and restored.best.epoch == 1
