@@ -26,6 +26,7 @@ so ``float -> double`` gives exact float64 constants (the exact-equivariance tes
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import Callable
 
@@ -111,6 +112,28 @@ def _check_last(x: torch.Tensor, size: int, channels: int, what: str) -> None:
         raise ValueError(f"{what}: expected input (..., {channels}, {size}), got {tuple(x.shape)}")
 
 
+def _kernel_wigner(grid: torch.Tensor, lmax: int) -> torch.Tensor:
+    """(P, 3, 3) -> (P, so3_dim) plain (unscaled) flat D^l blocks."""
+    return torch.cat([d.flatten(-2) for d in wigner_D_list(grid.to(torch.float64), lmax)], -1)
+
+
+@functools.lru_cache(maxsize=None)
+def _local_kernel_wigner(lmax: int) -> torch.Tensor:
+    return _kernel_wigner(so3_local_grid(), lmax)
+
+
+@functools.lru_cache(maxsize=32)
+def _activation_matrices(grid_bytes: bytes, lmax_in: int, lmax_out: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """(so3_dim(lmax_in), N) evaluation and (N, so3_dim(lmax_out)) pseudo-inverse fit, float64; cached
+    per grid, since every activation of a policy shares one grid."""
+    grid = torch.frombuffer(bytearray(grid_bytes), dtype=torch.float64).reshape(-1, 3, 3)
+    W_out = flat_wigner(grid, lmax_out)
+    rank = int(torch.linalg.matrix_rank(W_out))
+    if rank < W_out.shape[1]:
+        raise ValueError(f"SO3Activation: grid of {len(grid)} rotations has rank {rank} < {W_out.shape[1]} at lmax {lmax_out}")
+    return flat_wigner(grid, lmax_in).T.contiguous(), torch.linalg.pinv(W_out).T.contiguous()
+
+
 class S2Conv(ExactConstants):
     """Sphere (..., C_in, (lmax+1)^2) -> SO(3) (..., C_out, so3_dim(lmax)).
 
@@ -152,13 +175,12 @@ class SO3Conv(ExactConstants):
 
     def __init__(self, in_channels: int, out_channels: int, lmax: int, kernel_grid: torch.Tensor | None = None):
         super().__init__()
-        grid = so3_local_grid() if kernel_grid is None else kernel_grid
         self.in_channels, self.out_channels, self.lmax = in_channels, out_channels, lmax
-        self.weight = nn.Parameter(torch.randn(in_channels, out_channels, len(grid)))
-        D = torch.cat([d.flatten(-2) for d in wigner_D_list(grid.to(torch.float64), lmax)], -1)  # (P, so3_dim)
+        D = _local_kernel_wigner(lmax) if kernel_grid is None else _kernel_wigner(kernel_grid, lmax)  # (P, so3_dim)
+        self.weight = nn.Parameter(torch.randn(in_channels, out_channels, len(D)))
         self.register_constant("D", D)
         self._slices = so3_block_slices(lmax)
-        self._norm = 1.0 / math.sqrt(len(grid) * in_channels)
+        self._norm = 1.0 / math.sqrt(len(D) * in_channels)
 
     def kernel(self) -> torch.Tensor:
         """(C_in, C_out, so3_dim) flat blocks psi^l (each (2l+1, 2l+1) row-major)."""
@@ -190,13 +212,10 @@ class SO3Activation(ExactConstants):
         super().__init__()
         self.lmax_in, self.lmax_out, self.activation = lmax_in, lmax_out, activation
         self._act = activation_function(activation)
-        grid = grid.to(torch.float64)
-        W_out = flat_wigner(grid, lmax_out)
-        rank = int(torch.linalg.matrix_rank(W_out))
-        if rank < W_out.shape[1]:
-            raise ValueError(f"SO3Activation: grid of {len(grid)} rotations has rank {rank} < {W_out.shape[1]} at lmax {lmax_out}")
-        self.register_constant("to_grid", flat_wigner(grid, lmax_in).T.contiguous())  # (d_in, N)
-        self.register_constant("from_grid", torch.linalg.pinv(W_out).T.contiguous())  # (N, d_out)
+        grid = grid.to(device="cpu", dtype=torch.float64).contiguous()
+        to_grid, from_grid = _activation_matrices(grid.numpy().tobytes(), lmax_in, lmax_out)
+        self.register_constant("to_grid", to_grid)  # (d_in, N)
+        self.register_constant("from_grid", from_grid)  # (N, d_out)
         self.n_points = len(grid)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
