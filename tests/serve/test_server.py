@@ -243,3 +243,19 @@ def test_unseeded_sampling_needs_no_generator(server, rng):
     with PolicyClient(server.url) as client:
         client.reset()
         assert np.isfinite(client.get_action(make_frame(rng))).all()
+
+
+def test_health_answered_while_inference_runs(server, rng):
+    """The worker is held busy (as by a slow model); health and metadata must still be answered."""
+    release = threading.Event()
+    server.server._worker.submit(release.wait, 30)  # occupy the single inference worker
+    try:
+        with raw(server.url) as busy, PolicyClient(server.url) as probe:
+            busy.send(protocol.pack({"type": "infer", "id": 1, "obs": make_frame(rng)}))
+            assert probe.health()["status"] == "ok"
+            with pytest.raises(TimeoutError):
+                busy.recv(timeout=0.2)  # its inference is still queued
+            release.set()
+            assert msgpack.unpackb(busy.recv(timeout=30))["type"] == "action"
+    finally:
+        release.set()
