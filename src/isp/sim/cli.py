@@ -1,0 +1,28 @@
+"""``isp generate``: scripted-expert demonstrations as a robomimic HDF5 file (parallel, resumable)."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from isp.sim.tasks import TASKS
+
+    parser.add_argument("--task", required=True, choices=sorted(TASKS), help="task to demonstrate")
+    parser.add_argument("--demos", type=int, required=True, help="number of successful demos the file should hold")
+    parser.add_argument("--out", required=True, help="output .hdf5 file (re-run the same command to resume it)")
+    parser.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
+    parser.add_argument("--seed", type=int, default=0, help="first episode seed; seeds seed, seed+1, ... are tried in order")
+    parser.add_argument("--image-size", type=int, default=84, help="eye-in-hand image height = width (84 or 224)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def run(args: argparse.Namespace) -> int:
+    from isp.sim.generate import generate
+
+    summary = generate(
+        args.task, args.demos, args.out, workers=args.workers, seed=args.seed,
+        image_size=args.image_size, progress=not args.no_progress,
+    )
+    print(summary)
+    return 0

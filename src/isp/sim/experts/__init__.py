@@ -1,0 +1,31 @@
+"""Scripted experts, one per task: ``make_expert(env)`` -> object with ``reset()`` and ``act(frame) -> (10,)``."""
+
+from __future__ import annotations
+
+from isp.errors import ConfigError
+from isp.sim.env import SimEnv
+from isp.sim.experts.base import WaypointExpert
+from isp.sim.experts.tasks import (
+    LiftExpert,
+    NutAssemblyExpert,
+    SquareExpert,
+    StackExpert,
+    StackThreeExpert,
+)
+
+EXPERTS: dict[str, type[WaypointExpert]] = {
+    "lift": LiftExpert,
+    "stack_d1": StackExpert,
+    "stack_three_d1": StackThreeExpert,
+    "square_d2": SquareExpert,
+    "nut_assembly_d0": NutAssemblyExpert,
+}
+
+
+def make_expert(env: SimEnv) -> WaypointExpert:
+    if env.task not in EXPERTS:
+        raise ConfigError(f"no scripted expert for task {env.task!r}; experts exist for: {', '.join(EXPERTS)}")
+    return EXPERTS[env.task](env)
+
+
+__all__ = ["EXPERTS", "make_expert", "WaypointExpert"]

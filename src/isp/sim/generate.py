@@ -1,0 +1,232 @@
+"""Scripted-expert demonstrations written as a robomimic HDF5 file, in parallel and resumable.
+
+Layout (robomimic's, see reference.md section 5)::
+
+    data                      attrs: env_args (JSON), total (steps over all demos)
+    data/demo_<k>             attrs: num_samples, seed, and model-level task state (Square D2's peg)
+        obs/robot0_eye_in_hand_image  (T, H, W, 3) uint8, gzip
+        obs/robot0_eef_pos            (T, 3)  grip-site position
+        obs/robot0_eef_quat           (T, 4)  grip-site orientation xyzw (the controller frame)
+        obs/robot0_eef_quat_hand      (T, 4)  robosuite's hand-body orientation xyzw
+        obs/robot0_gripper_qpos       (T, 2), obs/robot0_joint_pos (T, 7), obs/object (T, d)
+        actions      (T, 7)  absolute [pos, rotvec, gripper] (robosuite's absolute OSC input)
+        actions_10d  (T, 10) absolute [pos, R[:,0], R[:,1], gripper]
+        states (T, S), rewards (T,), dones (T,)
+    isp_generation            attrs: the generation settings (JSON); failed_seeds (n,) int64
+
+Demo ``k`` is the k-th successful seed of ``seed, seed + 1, ...`` (failed seeds are recorded and
+skipped), whatever the number of workers. Only the parent process writes; each finished demo is
+flushed, and a demo group without ``num_samples`` (interrupted while being written) is removed on
+resume, so re-running the same command continues without losing or duplicating demos.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import h5py
+import numpy as np
+
+from isp.errors import DatasetError, ISPError
+from isp.sim.parallel import ordered_map
+from isp.sim.rollout import Episode
+
+GENERATION_GROUP = "isp_generation"
+IMAGE_COMPRESSION = dict(compression="gzip", compression_opts=4)
+
+_WORKER: dict[str, Any] = {}
+
+
+def _init_worker(env_kwargs: dict[str, Any]) -> None:
+    from isp.sim.env import make_env
+    from isp.sim.experts import make_expert
+
+    env = make_env(**env_kwargs)
+    _WORKER["env"] = env
+    _WORKER["expert"] = make_expert(env)
+
+
+def _run_seed(seed: int) -> Episode:
+    from isp.sim.rollout import record_expert_episode
+
+    episode = record_expert_episode(_WORKER["env"], seed, expert=_WORKER["expert"])
+    if not episode.success:  # nothing to write: send back a light record
+        episode.obs, episode.states = {}, np.zeros((0,))
+    return episode
+
+
+@dataclass
+class GenerationSummary:
+    path: str
+    task: str
+    demos: int
+    new_demos: int
+    attempted: int
+    failed: int
+    seconds: float
+
+    @property
+    def seconds_per_demo(self) -> float:
+        return self.seconds / max(self.new_demos, 1)
+
+    def __str__(self) -> str:
+        return (
+            f"{self.path}: {self.demos} demos of {self.task} ({self.new_demos} new, {self.failed} failed seeds "
+            f"of {self.attempted} tried this run), {self.seconds:.1f} s, {self.seconds_per_demo:.2f} s per new demo"
+        )
+
+
+def _settings(task: str, seed: int, env_kwargs: dict[str, Any]) -> dict[str, Any]:
+    return {"task": task, "seed": int(seed), "env_kwargs": env_kwargs, "format": 1}
+
+
+def _open_output(path: Path, settings: dict[str, Any], env_args: dict[str, Any]) -> h5py.File:
+    """Create the file, or re-open one written by the same settings (resuming)."""
+    if path.exists():
+        try:
+            f = h5py.File(path, "a")
+        except OSError as exc:
+            raise DatasetError(f"{path}: exists but cannot be opened as HDF5 ({exc}); remove it or pick another --out") from exc
+        group = f.get(GENERATION_GROUP)
+        if group is None or "data" not in f:
+            f.close()
+            raise DatasetError(f"{path}: exists and was not written by `isp generate`; refusing to add demos to it")
+        stored = json.loads(group.attrs["settings"])
+        if stored != json.loads(json.dumps(settings)):
+            f.close()
+            raise DatasetError(
+                f"{path}: was generated with different settings ({_diff(stored, settings)}); "
+                "use the same command to resume or another --out"
+            )
+        return f
+    path.parent.mkdir(parents=True, exist_ok=True)
+    f = h5py.File(path, "w")
+    data = f.create_group("data")
+    data.attrs["env_args"] = json.dumps(env_args)
+    data.attrs["total"] = 0
+    group = f.create_group(GENERATION_GROUP)
+    group.attrs["settings"] = json.dumps(settings)
+    group.create_dataset("failed_seeds", shape=(0,), maxshape=(None,), dtype=np.int64)
+    f.flush()
+    return f
+
+
+def _diff(stored: dict[str, Any], wanted: dict[str, Any]) -> str:
+    wanted = json.loads(json.dumps(wanted))
+    keys = sorted(k for k in set(stored) | set(wanted) if stored.get(k) != wanted.get(k))
+    return "; ".join(f"{k}: file {stored.get(k)!r} vs now {wanted.get(k)!r}" for k in keys)
+
+
+def _drop_incomplete(f: h5py.File) -> None:
+    for name in list(f["data"].keys()):
+        if "num_samples" not in f["data"][name].attrs:
+            del f["data"][name]
+
+
+def _finished_seeds(f: h5py.File) -> set[int]:
+    return {int(f["data"][name].attrs["seed"]) for name in f["data"].keys()}
+
+
+def write_demo(data: h5py.Group, name: str, episode: Episode) -> None:
+    """One demo group; ``num_samples`` is written last and marks the demo complete."""
+    group = data.create_group(name)
+    group.attrs["seed"] = episode.seed
+    for key, value in episode.task_state.items():
+        group.attrs[key] = value
+    obs = group.create_group("obs")
+    for key, value in episode.obs.items():
+        if value.dtype == np.uint8 and value.ndim == 4:
+            obs.create_dataset(key, data=value, chunks=(1, *value.shape[1:]), **IMAGE_COMPRESSION)
+        else:
+            obs.create_dataset(key, data=value)
+    group.create_dataset("actions", data=episode.actions)
+    group.create_dataset("actions_10d", data=episode.actions_10d)
+    group.create_dataset("states", data=episode.states)
+    group.create_dataset("rewards", data=episode.rewards)
+    group.create_dataset("dones", data=episode.dones)
+    group.attrs["num_samples"] = episode.num_samples
+
+
+def generate(
+    task: str,
+    n_demos: int,
+    out: str | os.PathLike,
+    workers: int = 1,
+    seed: int = 0,
+    image_size: int = 84,
+    progress: bool = True,
+    max_failures: int | None = None,
+) -> GenerationSummary:
+    """Write (or complete) ``out`` with ``n_demos`` successful demos of ``task``.
+
+    Seeds ``seed, seed + 1, ...`` are tried in order; a failed seed is recorded and never retried.
+    Raises :class:`ISPError` when more than ``max_failures`` (default ``n_demos // 2 + 20``) seeds fail
+    in this run: the expert is then not good enough for the task.
+    """
+    from isp.sim.env import env_args_for
+
+    if n_demos < 1:
+        raise ISPError(f"--demos must be at least 1, got {n_demos}")
+    path = Path(out)
+    env_kwargs = dict(task=task, image_size=int(image_size))
+    env_args = env_args_for(**env_kwargs)  # also validates the task name
+    settings = _settings(task, seed, env_kwargs)
+    max_failures = n_demos // 2 + 20 if max_failures is None else max_failures
+    start = time.perf_counter()
+    with _open_output(path, settings, env_args) as f:
+        _drop_incomplete(f)
+        data, failed_ds = f["data"], f[GENERATION_GROUP]["failed_seeds"]
+        done = _finished_seeds(f)
+        failed = set(int(s) for s in failed_ds[()])
+        n_have = len(done)
+        summary = GenerationSummary(str(path), task, n_have, 0, 0, 0, 0.0)
+        if n_have >= n_demos:
+            return summary
+        seeds = (s for s in itertools.count(int(seed)) if s not in done and s not in failed)
+        bar = _progress(n_demos, n_have, task, progress)
+        results = ordered_map(_init_worker, (env_kwargs,), _run_seed, seeds, workers=workers)
+        try:
+            for s, episode in results:
+                summary.attempted += 1
+                if episode.success:
+                    write_demo(data, f"demo_{n_have}", episode)
+                    n_have += 1
+                    summary.new_demos += 1
+                    data.attrs["total"] = int(data.attrs["total"]) + episode.num_samples
+                    if bar is not None:
+                        bar.update(1)
+                else:
+                    failed_ds.resize((failed_ds.shape[0] + 1,))
+                    failed_ds[-1] = s
+                    summary.failed += 1
+                    if summary.failed > max_failures:
+                        raise ISPError(
+                            f"{task}: {summary.failed} of {summary.attempted} expert episodes failed this run; "
+                            f"stopping ({n_have} demos are in {path}, re-run to continue)"
+                        )
+                f.flush()
+                if bar is not None:
+                    bar.set_postfix(failed=summary.failed)
+                if n_have >= n_demos:
+                    break
+        finally:
+            results.close()
+            if bar is not None:
+                bar.close()
+        summary.demos = n_have
+    summary.seconds = time.perf_counter() - start
+    return summary
+
+
+def _progress(total: int, initial: int, task: str, enabled: bool):
+    if not enabled:
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=total, initial=initial, desc=f"generate {task}", unit="demo", dynamic_ncols=True)

@@ -1,0 +1,87 @@
+"""One scripted-expert episode recorded in robomimic's per-step layout."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from isp.sim.env import IMAGE_KEY, SimEnv
+from isp.sim.experts import make_expert
+
+# robomimic observation key -> robosuite observation key (None: computed here)
+OBS_KEYS: dict[str, str] = {
+    IMAGE_KEY: IMAGE_KEY,
+    "robot0_eef_pos": "robot0_eef_pos",
+    # the grip-site (controller-frame) orientation, the frame the absolute actions use and the
+    # frame SimEnv gives policies as ``eef_quat``; robosuite's hand-body quaternion is kept apart
+    "robot0_eef_quat": "robot0_eef_quat_site",
+    "robot0_eef_quat_hand": "robot0_eef_quat",
+    "robot0_gripper_qpos": "robot0_gripper_qpos",
+    "robot0_joint_pos": "robot0_joint_pos",
+    "object": "object-state",
+}
+
+
+@dataclass
+class Episode:
+    """A recorded episode: obs/<robomimic key> (T, ...), actions (T, 7), actions_10d (T, 10),
+    states (T, S), rewards (T,), dones (T,), plus the seed and model-level task state."""
+
+    seed: int
+    success: bool
+    obs: dict[str, np.ndarray]
+    actions: np.ndarray
+    actions_10d: np.ndarray
+    states: np.ndarray
+    rewards: np.ndarray
+    dones: np.ndarray
+    task_state: dict[str, np.ndarray] = field(default_factory=dict)
+    seconds: float = 0.0
+
+    @property
+    def num_samples(self) -> int:
+        return int(self.actions.shape[0])
+
+
+def record_expert_episode(env: SimEnv, seed: int, expert=None) -> Episode:
+    """Run the task's scripted expert from ``seed`` until success or the horizon, recording every step
+    (the observation and state BEFORE each action, as robomimic does)."""
+    import time
+
+    start = time.perf_counter()
+    expert = expert if expert is not None else make_expert(env)
+    frame = env.reset(seed=seed)
+    expert.reset()
+    task_state = env.task_state()
+    obs_steps: dict[str, list[np.ndarray]] = {k: [] for k in OBS_KEYS}
+    actions, actions10, states, rewards, dones = [], [], [], [], []
+    success = False
+    for _ in range(env.horizon):
+        for key, source in OBS_KEYS.items():
+            if source in env.last_obs:
+                value = np.array(env.last_obs[source])
+                obs_steps[key].append(value if value.dtype == np.uint8 else value.astype(np.float64))
+        states.append(env.get_state())
+        action = expert.act(frame)
+        frame, reward, done, info = env.step(action)
+        actions.append(info["env_action"])
+        actions10.append(np.asarray(action, dtype=np.float64))
+        rewards.append(reward)
+        success = info["success"]
+        dones.append(int(success))
+        if done:
+            break
+    actions7 = np.asarray(actions, dtype=np.float64)
+    return Episode(
+        seed=int(seed),
+        success=bool(success),
+        obs={k: np.stack(v) for k, v in obs_steps.items() if v},
+        actions=actions7,
+        actions_10d=np.asarray(actions10),
+        states=np.asarray(states),
+        rewards=np.asarray(rewards, dtype=np.float64),
+        dones=np.asarray(dones, dtype=np.int64),
+        task_state=task_state,
+        seconds=time.perf_counter() - start,
+    )
