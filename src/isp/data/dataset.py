@@ -13,9 +13,11 @@ whatever batch or worker draws it and whether the run was resumed.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 import torch
-from torch.utils.data import Dataset
+from torch.utils.data import Dataset, default_collate
 
 from isp.data.augment import color_jitter, draw_z_angles, rotate_sample, sample_uniforms
 from isp.data.config import DataConfig
@@ -97,27 +99,21 @@ class SequenceDataset(Dataset):
     def __getitem__(self, index: int) -> dict:
         return self.__getitems__([index])[0]
 
-    def __getitems__(self, indices: list[int]) -> list[dict]:
+    def __getitems__(self, indices: list[int]) -> "SampleBatch":
         """Samples ``indices`` (the DataLoader fetches a whole batch this way): one gather per array
         and one batched rotation for the batch."""
         frames, is_pad = self.windows(indices)
         arrays = self.store.arrays
         obs_frames = frames[:, : self.T]
-        obs = {key: torch.from_numpy(arrays[key][obs_frames]) for key in ("image", "eef_pos", "eef_quat", "gripper_qpos")}
+        obs = {"image": _gather(arrays["image"], obs_frames)}
+        obs.update({key: torch.from_numpy(arrays[key][obs_frames]) for key in ("eef_pos", "eef_quat", "gripper_qpos")})
         action = torch.from_numpy(arrays["action"][frames])
         if self.train and (self.config.rotation_augmentation or self.config.color_jitter):
             obs, action = self._augment(indices, obs, action)
         action_is_pad = torch.from_numpy(is_pad)
-        obs_is_pad = action_is_pad[:, : self.T]
-        return [
-            {
-                "obs": {key: value[b] for key, value in obs.items()},
-                "action": action[b],
-                "action_is_pad": action_is_pad[b],
-                "obs_is_pad": obs_is_pad[b],
-            }
-            for b in range(len(frames))
-        ]
+        return SampleBatch(
+            {"obs": obs, "action": action, "action_is_pad": action_is_pad, "obs_is_pad": action_is_pad[:, : self.T].contiguous()}
+        )
 
     def _augment(self, indices, obs: dict[str, torch.Tensor], action: torch.Tensor) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
         """Randomness of sample i from (seed, epoch, i); the rotation is applied to the batch at once.
@@ -146,7 +142,7 @@ class SequenceDataset(Dataset):
         if c.color_jitter:
             amplitude = np.array([c.jitter_brightness, c.jitter_contrast, c.jitter_saturation])
             factors = 1.0 + amplitude * (2.0 * u[:, tries : tries + 3] - 1.0)
-            obs["image"] = torch.from_numpy(color_jitter(obs["image"].numpy(), factors))
+            obs["image"] = _shared(color_jitter(obs["image"].numpy(), factors))
         return obs, action
 
     def _count_rotations(self, rotated: int, kept: int) -> None:
@@ -154,6 +150,66 @@ class SequenceDataset(Dataset):
         row = 0 if info is None else 1 + info.id % (_STAT_ROWS - 1)
         self._rotation_stats[row, 0] += rotated
         self._rotation_stats[row, 1] += kept
+
+
+class SampleBatch(Sequence):
+    """The samples of one fetch, held as batched tensors (B, ...); indexing gives one sample's dict.
+
+    :func:`collate` hands ``batched`` over as the batch without re-stacking; any other collate
+    function sees an ordinary sequence of sample dicts.
+    """
+
+    def __init__(self, batched: dict):
+        self.batched = batched
+
+    def __len__(self) -> int:
+        return int(self.batched["action"].shape[0])
+
+    def __getitem__(self, b: int) -> dict:
+        if not -len(self) <= b < len(self):
+            raise IndexError(b)
+        return _index(self.batched, b)
+
+
+def _shared_empty(shape: tuple[int, ...], dtype: np.dtype) -> torch.Tensor | None:
+    """In a DataLoader worker: an uninitialised tensor in shared memory (None in the main process).
+
+    A batch tensor that already lives in shared memory is handed to the main process without a
+    copy; torch's fallback for numpy-owned memory is several times slower for image batches.
+    """
+    if torch.utils.data.get_worker_info() is None:
+        return None
+    storage = torch.UntypedStorage._new_shared(int(np.prod(shape)) * np.dtype(dtype).itemsize)
+    return torch.empty(0, dtype=torch.from_numpy(np.empty(0, dtype)).dtype).set_(storage).view(shape)
+
+
+def _gather(array: np.ndarray, index: np.ndarray) -> torch.Tensor:
+    """``array[index]`` as a tensor (written straight into shared memory in a worker)."""
+    out = _shared_empty(index.shape + array.shape[1:], array.dtype)
+    if out is None:
+        return torch.from_numpy(array[index])
+    np.take(array, index, axis=0, out=out.numpy())
+    return out
+
+
+def _shared(array: np.ndarray) -> torch.Tensor:
+    """``array`` as a tensor (copied into shared memory in a worker)."""
+    out = _shared_empty(array.shape, array.dtype)
+    if out is None:
+        return torch.from_numpy(array)
+    np.copyto(out.numpy(), array)
+    return out
+
+
+def _index(tree, b: int):
+    return {k: _index(v, b) for k, v in tree.items()} if isinstance(tree, dict) else tree[b]
+
+
+def collate(samples) -> dict:
+    """Batch a :class:`SampleBatch` as is; anything else with torch's default collate."""
+    if isinstance(samples, SampleBatch):
+        return samples.batched
+    return default_collate(samples)
 
 
 def split_episodes(n_episodes: int, val_fraction: float, seed: int) -> tuple[np.ndarray, np.ndarray]:

@@ -19,6 +19,8 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset, Sampler
 
+from isp.data.dataset import collate
+
 
 def mix_seed(*values: int) -> int:
     """A 63-bit seed from several integers (numpy's SeedSequence hashing)."""
@@ -118,6 +120,7 @@ def make_dataloader(
         num_workers=num_workers,
         drop_last=drop_last,
         pin_memory=pin_memory,
+        collate_fn=collate,
         worker_init_fn=_seed_worker if num_workers > 0 else None,
         generator=torch.Generator(),
         persistent_workers=False,
