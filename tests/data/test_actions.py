@@ -66,6 +66,8 @@ def test_orthonormality_error_detects_bad_columns():
         ({"env_kwargs": {"controller_configs": {"type": "OSC_POSE", "control_delta": True}}}, "delta"),
         ({"env_kwargs": {"controller_configs": {"type": "OSC_POSE"}}}, "delta"),  # robosuite default
         ({"env_kwargs": {"controller_configs": {"type": "BASIC", "body_parts": {"right": {"type": "OSC_POSE"}}}}}, "delta"),
+        ({"env_kwargs": {"controller_configs": {"body_parts": {"right": {"type": "OSC_POSE", "input_type": "absolute"}}}}}, "absolute_base"),
+        ({"env_kwargs": {"controller_configs": {"body_parts": {"right": {"type": "OSC_POSE", "input_type": "absolute", "input_ref_frame": "base"}}}}}, "absolute_base"),
         ({"env_name": "Lift", "env_kwargs": {}}, "unknown"),
         (None, "unknown"),
     ],

@@ -162,6 +162,20 @@ def test_delta_file_with_actions_10d_uses_them(make_file):
     assert len(train) > 0
 
 
+def test_base_frame_absolute_actions_are_refused(make_file):
+    env_args = {"env_name": "Lift", "env_kwargs": {"controller_configs": {"body_parts": {"right": {"type": "OSC_POSE", "input_type": "absolute"}}}}}
+    path = make_file(actions="7d", env_args=env_args)
+    with pytest.raises(DatasetError, match="robot base frame"):
+        build_datasets(DataConfig(path=path))
+
+
+def test_unset_path_is_a_config_error():
+    from isp.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="path is not set"):
+        build_datasets(DataConfig())
+
+
 def test_unknown_controller_needs_explicit_absolute(make_file):
     path = make_file(actions="7d", env_args={})
     with pytest.raises(DatasetError, match="cannot tell whether the 7-D actions are absolute"):

@@ -79,3 +79,15 @@ def test_distributed_sampler_is_supported(train_set):
     assert ranks[0].shape == ranks[1].shape
     with pytest.raises(ValueError, match="start_batch"):
         loader.set_epoch(1, start_batch=1)
+
+
+def test_plain_torch_dataloader_gets_the_same_batches(train_set):
+    """Other code may build its own DataLoader (default collate, any sampler): same samples."""
+    from torch.utils.data import DataLoader
+
+    ours = next(iter(make_dataloader(train_set, batch_size=6, shuffle=False, seed=0)))
+    plain = next(iter(DataLoader(train_set, batch_size=6, shuffle=False)))
+    for key in ours["obs"]:
+        assert torch.equal(ours["obs"][key], plain["obs"][key])
+    for key in ("action", "action_is_pad", "obs_is_pad"):
+        assert torch.equal(ours[key], plain[key])

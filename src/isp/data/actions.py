@@ -8,9 +8,10 @@ Stored layouts:
   angle pi give continuous columns (no unwrapping of rotation vectors).
 * 10-D ``[position, R[:, 0], R[:, 1], gripper]`` (``isp.geometry.actions``), taken as is.
 
-A 7-D file must say that its controller is absolute: robosuite 1.5 ``input_type: "absolute"`` in
+A 7-D file must say that its controller is absolute in the world frame: robosuite 1.5
+``input_type: "absolute"`` with ``input_ref_frame: "world"`` in
 ``env_args.env_kwargs.controller_configs.body_parts.<arm>``, or robosuite 1.4 / robomimic
-``control_delta: false``. Delta files (what MimicGen publishes) are refused with the command that
+``control_delta: false`` (1.4's OSC works in the world frame). Delta files (what MimicGen publishes) are refused with the command that
 converts them.
 """
 
@@ -71,9 +72,11 @@ def _arm_configs(node: object) -> list[dict]:
 
 
 def controller_mode(env_args: dict | None) -> str:
-    """``"absolute"``, ``"delta"`` or ``"unknown"`` from robomimic ``env_args``.
+    """``"absolute"``, ``"absolute_base"``, ``"delta"`` or ``"unknown"`` from robomimic ``env_args``.
 
     A pose controller without an explicit flag is delta (robosuite's default for OSC and IK).
+    ``"absolute_base"``: robosuite 1.5 absolute input in the robot base frame (``input_ref_frame``
+    other than ``"world"``), which does not match the world-frame eef observations.
     """
     if not env_args:
         return "unknown"
@@ -86,7 +89,14 @@ def controller_mode(env_args: dict | None) -> str:
         if "control_delta" in arm:
             modes.add("delta" if arm["control_delta"] else "absolute")
         elif "input_type" in arm:
-            modes.add("absolute" if str(arm["input_type"]).lower() == "absolute" else "delta")
+            if str(arm["input_type"]).lower() != "absolute":
+                modes.add("delta")
+            else:
+                # robosuite 1.5 defaults input_ref_frame to "base"
+                modes.add("absolute" if str(arm.get("input_ref_frame", "base")).lower() == "world" else "absolute_base")
         else:
             modes.add("delta")
-    return "delta" if "delta" in modes else "absolute"
+    for mode in ("delta", "absolute_base"):
+        if mode in modes:
+            return mode
+    return "absolute"

@@ -32,7 +32,11 @@ def _action_kind(source: str | None, dim: int | None, controller: str) -> str:
     if (source, dim) in ACTION_KINDS:
         return ACTION_KINDS[(source, dim)]
     if dim == 7:
-        return {"absolute": "absolute 7-D [pos, rotvec, gripper]", "delta": "delta 7-D (needs `isp convert-delta`)"}.get(
+        return {
+            "absolute": "absolute 7-D [pos, rotvec, gripper]",
+            "absolute_base": "absolute 7-D in the robot base frame (not supported)",
+            "delta": "delta 7-D (needs `isp convert-delta`)",
+        }.get(
             controller, "7-D, absolute or delta unknown (no controller config in env_args)"
         )
     return f"unrecognised ({source} with {dim} columns)"

@@ -191,6 +191,12 @@ def scan_file(
     if layout.action_dim == 7 and layout.action_source == "actions":
         if layout.controller == "delta":
             problems.insert(0, f"{path}: data/env_args: the controller takes {delta_advice(path)}")
+        elif layout.controller == "absolute_base":
+            problems.insert(
+                0,
+                f"{path}: data/env_args: absolute actions in the robot base frame (input_ref_frame is not 'world'); "
+                "the loader needs world-frame poses like the eef observations",
+            )
         elif layout.controller == "unknown" and action_format != "absolute":
             problems.insert(
                 0,

@@ -23,7 +23,7 @@ import numpy as np
 from isp.atomic import atomic_directory
 from isp.data.config import DataConfig
 from isp.data.reader import open_hdf5, read_demo, scan_file, select_demos
-from isp.errors import DatasetError
+from isp.errors import ConfigError, DatasetError
 
 CACHE_VERSION = 1
 FLOAT_ARRAYS: dict[str, int] = {"eef_pos": 3, "eef_quat": 4, "gripper_qpos": 2, "action": 10}
@@ -83,6 +83,8 @@ def cache_key(config: DataConfig) -> dict:
 
 def load_store(config: DataConfig) -> EpisodeStore:
     """Decode ``config.path`` (validating it) into memory, or reuse / build the cache under ``cache_dir``."""
+    if not str(config.path):
+        raise ConfigError("DataConfig.path is not set")
     path = Path(config.path)
     if not path.is_file():
         open_hdf5(path)  # raises the one-line error for a missing file or a directory
