@@ -143,7 +143,7 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=5.0, help="duration of each throughput run")
     parser.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's choice)")
     parser.add_argument("--episodes", type=int, default=0, help="closed-loop episodes in simulation (0: skip)")
-    parser.add_argument("--task", default="Lift")
+    parser.add_argument("--task", default="lift")
     args = parser.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)

@@ -9,10 +9,8 @@ import signal
 
 import torch
 
-from isp.data.camera import CameraPipeline
 from isp.errors import ConfigError
-from isp.policies.base import CONFIG_FILE, load_policy, read_checkpoint
-from isp.serve.server import DEFAULT_MAX_PAYLOAD, DEFAULT_MAX_SESSIONS, PolicyServer
+from isp.serve.server import DEFAULT_MAX_PAYLOAD, DEFAULT_MAX_SESSIONS, PolicyServer, server_from_checkpoint
 
 TOKEN_ENV = "ISP_SERVE_TOKEN"
 
@@ -45,27 +43,18 @@ def check_device(device: str) -> str:
 
 
 def build_server(args: argparse.Namespace) -> PolicyServer:
-    """Load the checkpoint and its camera pipeline; every problem is an ISPError naming the file."""
+    """The server of the parsed command line; every problem is an ISPError naming the file."""
     device = check_device(str(args.device))
     if args.threads is not None:
         torch.set_num_threads(args.threads)
-    payload = read_checkpoint(args.checkpoint)
-    try:
-        camera = CameraPipeline.from_metadata(payload.get("metadata", {}))
-    except ConfigError as exc:
-        raise ConfigError(f"{os.path.join(args.checkpoint, CONFIG_FILE)}: metadata.camera: {exc}") from None
-    policy = load_policy(args.checkpoint, map_location=device)
-    token = args.token or os.environ.get(TOKEN_ENV) or None
-    return PolicyServer(
-        policy,
-        camera=camera,
+    return server_from_checkpoint(
+        args.checkpoint,
         host=args.host,
         port=args.port,
-        token=token,
+        token=args.token or os.environ.get(TOKEN_ENV) or None,
         max_payload=args.max_payload,
         max_sessions=args.max_sessions,
         device=device,
-        checkpoint_metadata=payload.get("metadata", {}),
     )
 
 

@@ -11,17 +11,21 @@ from isp.serve.client import PolicyClient
 class RemoteAgent:
     """``reset()`` / ``act(frame) -> (n_action_steps, 10)`` backed by a :class:`PolicyClient`.
 
-    ``seed`` (or ``reset(seed)``) seeds the server session's sampling at every episode start, so
-    an episode is reproducible and can be compared action for action with an in-process
-    :class:`~isp.serve.session.SeededAgent` given the same seed.
+    The evaluation runner's ``bind(env, seed)`` hook gives the episode seed, with which the server
+    session's sampling is seeded at ``reset()``; the episode can then be compared action for
+    action with an in-process :class:`~isp.serve.session.SeededAgent` bound to the same seed.
+    Picklable as a factory: ``functools.partial(RemoteAgent, url)``.
     """
 
-    def __init__(self, url: str, token: str | None = None, seed: int | None = None, timeout: float = 60.0):
+    def __init__(self, url: str, token: str | None = None, timeout: float = 60.0):
         self.client = PolicyClient(url, token=token, timeout=timeout)
-        self.seed = seed
+        self.episode_seed: int | None = None
+
+    def bind(self, env: object, seed: int) -> None:
+        self.episode_seed = int(seed)
 
     def reset(self, seed: int | None = None) -> None:
-        self.client.reset(self.seed if seed is None else seed)
+        self.client.reset(self.episode_seed if seed is None else seed)
 
     def act(self, frame: dict[str, np.ndarray]) -> np.ndarray:
         return self.client.get_action(frame)

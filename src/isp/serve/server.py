@@ -20,6 +20,7 @@ import ipaddress
 import itertools
 import json
 import logging
+import os
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -37,7 +38,7 @@ from isp.data.camera import CameraPipeline
 from isp.errors import ConfigError
 from isp.geometry.actions import GRIPPER, POSITION, ROT6D
 from isp.policies.agent import FRAME_KEYS
-from isp.policies.base import OBS_KEYS, Policy
+from isp.policies.base import CONFIG_FILE, OBS_KEYS, Policy, load_policy, read_checkpoint
 from isp.serve import protocol
 from isp.serve.protocol import BAD_REQUEST, BUSY, INTERNAL, ProtocolError
 from isp.serve.session import SeededAgent, takes_generator, validate_frame
@@ -283,6 +284,23 @@ class PolicyServer:
             "device": str(self.device),
             "checkpoint_metadata": self.checkpoint_metadata,
         }
+
+
+def load_camera(checkpoint: str | os.PathLike, payload: dict[str, Any] | None = None) -> CameraPipeline:
+    """The camera pipeline stored in a checkpoint's metadata (identity when none is stored)."""
+    payload = read_checkpoint(checkpoint) if payload is None else payload
+    try:
+        return CameraPipeline.from_metadata(payload.get("metadata", {}))
+    except ConfigError as exc:
+        raise ConfigError(f"{os.path.join(checkpoint, CONFIG_FILE)}: metadata.camera: {exc}") from None
+
+
+def server_from_checkpoint(checkpoint: str | os.PathLike, device: str = "cpu", **kwargs: Any) -> PolicyServer:
+    """Load a checkpoint (policy + camera pipeline) once and wrap it in a :class:`PolicyServer`."""
+    payload = read_checkpoint(checkpoint)
+    camera = load_camera(checkpoint, payload)
+    policy = load_policy(checkpoint, map_location=device)
+    return PolicyServer(policy, camera=camera, device=device, checkpoint_metadata=payload.get("metadata", {}), **kwargs)
 
 
 class ServerThread:

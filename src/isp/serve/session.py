@@ -23,16 +23,17 @@ def takes_generator(policy: Policy) -> bool:
 
 class SeededAgent(PolicyAgent):
     """A PolicyAgent whose sampling noise comes from its own ``torch.Generator``, reseeded by
-    ``reset(seed)``; with ``seed=None`` it samples from torch's global generator like PolicyAgent.
+    ``reset(seed)`` (or by the episode seed given to ``bind``); without a seed it samples from
+    torch's global generator like PolicyAgent.
 
     Two SeededAgents fed the same frames after ``reset(s)`` with the same seed return the same
     actions, which is how the networked closed loop is compared with the in-process one.
     """
 
-    def __init__(self, policy: Policy, device: str | torch.device = "cpu", seed: int | None = None):
+    def __init__(self, policy: Policy, device: str | torch.device = "cpu"):
         super().__init__(policy, device)
         self.generator: torch.Generator | None = None
-        self.seed(seed)
+        self.episode_seed: int | None = None
 
     def seed(self, seed: int | None) -> None:
         if seed is None:
@@ -42,9 +43,14 @@ class SeededAgent(PolicyAgent):
             raise ValueError(f"policy {self.policy.name!r}: predict_action takes no generator, so sampling cannot be seeded")
         self.generator = torch.Generator(device=self.device).manual_seed(int(seed))
 
+    def bind(self, env: object, seed: int) -> None:
+        """Evaluation-runner hook: the episode's seed, used to seed sampling at the next ``reset()``."""
+        self.episode_seed = int(seed)
+
     def reset(self, seed: int | None = None) -> None:
+        """Clear the history; sample with ``seed``, else the bound episode seed, else unseeded."""
         super().reset()
-        self.seed(seed)
+        self.seed(self.episode_seed if seed is None else seed)
 
     def observe(self, frame: dict[str, np.ndarray]) -> None:
         """Append a frame to the history without running the policy."""
