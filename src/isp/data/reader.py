@@ -177,10 +177,8 @@ def scan_file(
             layout.bad_demos.add(name)
             continue
         groups[name] = grp
+    # actions_10d is used when the demos have it; each demo without it is then a problem of its own
     has_10d = [name for name, grp in groups.items() if _dataset(grp, "actions_10d") is not None]
-    if has_10d and len(has_10d) != len(groups):
-        missing = next(name for name in groups if name not in has_10d)
-        problems.append(f"{path}: {missing}/actions_10d: missing key ({len(has_10d)} of {len(groups)} demos have it)")
     layout.action_source = "actions_10d" if has_10d else "actions"
     for name, grp in groups.items():
         before = len(problems)
@@ -212,7 +210,7 @@ def _scan_demo(problems: list[str], path: str, name: str, grp: h5py.Group, obs_k
     key = layout.action_source
     ds = _dataset(grp, key)
     if ds is None:
-        problems.append(f"{path}: {name}/{key}: missing key")
+        problems.append(f"{path}: {name}/{key}: missing key" + (" (other demos have it)" if key == "actions_10d" else ""))
     else:
         allowed = (10,) if key == "actions_10d" else (7, 10)
         if ds.dtype.kind != "f" or ds.ndim != 2 or ds.shape[1] not in allowed:
