@@ -7,6 +7,7 @@ import torch
 
 from isp.geometry.groups import (
     cyclic_group_z,
+    gram_is_full_rank,
     icosahedral_group,
     left_action_permutation,
     orbit_set,
@@ -85,7 +86,7 @@ def test_activation_grid_full_rank_and_closed(name, n_points):
     assert len(grid) == n_points
     W = flat_wigner(grid, 6)
     s = torch.linalg.svdvals(W)
-    assert int((s > 1e-8 * s[0]).sum()) == 455
+    assert int((s > 1e-8 * s[0]).sum()) == 455 and gram_is_full_rank(W)
     assert s[0] / s[-1] < 3.0  # well conditioned, not just full rank
     left_action_permutation(H, grid)
 
@@ -95,3 +96,10 @@ def test_too_few_orbits_are_rejected():
     # alone need 14 orbits (degree 0 and the invariant of degree 6, 1 + 13 columns).
     with pytest.raises(ValueError, match="rank"):
         so3_orbit_grid(icosahedral_group(), 480, lmax=6)
+
+
+def test_gram_rank_check():
+    W = torch.randn(50, 10, dtype=torch.float64)
+    assert gram_is_full_rank(W)
+    W[:, 3] = W[:, 1] - 2 * W[:, 7]
+    assert not gram_is_full_rank(W)

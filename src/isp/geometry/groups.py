@@ -36,6 +36,7 @@ __all__ = [
     "left_action_permutation",
     "spread_offsets",
     "so3_orbit_grid",
+    "gram_is_full_rank",
 ]
 
 
@@ -133,6 +134,17 @@ def spread_offsets(
     return torch.stack(chosen)
 
 
+def gram_is_full_rank(W: torch.Tensor, tolerance: float = 1e-10) -> bool:
+    """Whether (N, d) W has full column rank d: the Cholesky pivots of W^T W (whose product is the
+    determinant, so one vanishes on a rank drop) all exceed ``tolerance`` times the largest.
+    (Cheaper and steadier on a loaded CPU than an SVD or a symmetric eigensolver.)"""
+    L, info = torch.linalg.cholesky_ex(W.T @ W)
+    if int(info) != 0:
+        return False
+    pivots = L.diagonal() ** 2
+    return bool(pivots.min() > tolerance * pivots.max())
+
+
 def so3_orbit_grid(H: torch.Tensor, n_points: int, lmax: int, seed: int = 0) -> torch.Tensor:
     """(K |H|, 3, 3) union of K = ceil(n_points / |H|) spread H-orbits (the identity orbit first).
 
@@ -145,7 +157,6 @@ def so3_orbit_grid(H: torch.Tensor, n_points: int, lmax: int, seed: int = 0) -> 
     need = so3_dim(lmax)
     if len(grid) < need:
         raise ValueError(f"SO(3) grid of {len(grid)} points cannot resolve lmax {lmax} ({need} coefficients)")
-    rank = int(torch.linalg.matrix_rank(flat_wigner(grid, lmax)))
-    if rank < need:
-        raise ValueError(f"SO(3) grid of {len(grid)} points ({K} orbits of {len(H)}) has rank {rank} < {need} at lmax {lmax}")
+    if not gram_is_full_rank(flat_wigner(grid, lmax)):
+        raise ValueError(f"SO(3) grid of {len(grid)} points ({K} orbits of {len(H)}) has rank < {need} at lmax {lmax}")
     return grid

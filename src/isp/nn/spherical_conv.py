@@ -33,6 +33,7 @@ from typing import Callable
 import torch
 from torch import nn
 
+from isp.geometry.groups import gram_is_full_rank
 from isp.geometry.grids import healpix_sphere
 from isp.geometry.harmonics import flat_wigner, sh_dim, so3_block_slices, so3_dim, spherical_harmonics, wigner_D_list
 
@@ -123,15 +124,20 @@ def _local_kernel_wigner(lmax: int) -> torch.Tensor:
 
 
 @functools.lru_cache(maxsize=32)
-def _activation_matrices(grid_bytes: bytes, lmax_in: int, lmax_out: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """(so3_dim(lmax_in), N) evaluation and (N, so3_dim(lmax_out)) pseudo-inverse fit, float64; cached
-    per grid, since every activation of a policy shares one grid."""
+def _grid_evaluation(grid_bytes: bytes, lmax: int) -> torch.Tensor:
+    """(so3_dim(lmax), N) float64: coefficients -> values on the grid; cached per grid, since every
+    activation of a policy shares one grid."""
     grid = torch.frombuffer(bytearray(grid_bytes), dtype=torch.float64).reshape(-1, 3, 3)
-    W_out = flat_wigner(grid, lmax_out)
-    rank = int(torch.linalg.matrix_rank(W_out))
-    if rank < W_out.shape[1]:
-        raise ValueError(f"SO3Activation: grid of {len(grid)} rotations has rank {rank} < {W_out.shape[1]} at lmax {lmax_out}")
-    return flat_wigner(grid, lmax_in).T.contiguous(), torch.linalg.pinv(W_out).T.contiguous()
+    return flat_wigner(grid, lmax).T.contiguous()
+
+
+@functools.lru_cache(maxsize=32)
+def _grid_fit(grid_bytes: bytes, lmax: int) -> torch.Tensor:
+    """(N, so3_dim(lmax)) float64 least-squares fit, pinv(W)^T = W (W^T W)^-1 (W = flat Wigner of the grid)."""
+    Wt = _grid_evaluation(grid_bytes, lmax)  # (d, N)
+    if not gram_is_full_rank(Wt.T):
+        raise ValueError(f"SO3Activation: grid of {Wt.shape[1]} rotations has rank < {len(Wt)} at lmax {lmax}")
+    return torch.linalg.solve(Wt @ Wt.T, Wt).T.contiguous()
 
 
 class S2Conv(ExactConstants):
@@ -213,9 +219,9 @@ class SO3Activation(ExactConstants):
         self.lmax_in, self.lmax_out, self.activation = lmax_in, lmax_out, activation
         self._act = activation_function(activation)
         grid = grid.to(device="cpu", dtype=torch.float64).contiguous()
-        to_grid, from_grid = _activation_matrices(grid.numpy().tobytes(), lmax_in, lmax_out)
-        self.register_constant("to_grid", to_grid)  # (d_in, N)
-        self.register_constant("from_grid", from_grid)  # (N, d_out)
+        key = grid.numpy().tobytes()
+        self.register_constant("from_grid", _grid_fit(key, lmax_out))  # (N, d_out), checks the rank
+        self.register_constant("to_grid", _grid_evaluation(key, lmax_in))  # (d_in, N)
         self.n_points = len(grid)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:

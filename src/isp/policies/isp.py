@@ -44,7 +44,7 @@ from isp.policies.diffusion import DiffusionConfig, DiffusionPolicyBase
 
 _TINY: dict[str, Any] = {
     "image_shape": (3, 44, 44),
-    "encoder_channels": (2, 2, 2, 2, 2),
+    "encoder_channels": (1, 1, 1, 1, 1),
     "encoder_out_channels": 8,
     "sphere_nside": 4,
     "lmax": 3,
@@ -54,7 +54,7 @@ _TINY: dict[str, Any] = {
     "action_embed_channels": 4,
     "action_channels": 8,
     "activation_grid_points": 600,
-    "down_dims": (16, 32),
+    "down_dims": (8, 16),
     "step_embed_dim": 16,
 }
 
