@@ -74,3 +74,15 @@ def test_orthonormality_error_detects_bad_columns():
 )
 def test_controller_mode(env_args, mode):
     assert controller_mode(env_args) == mode
+
+
+def test_10d_to_rotvec_to_10d_round_trip():
+    """The 10-D layout converted back to robosuite's 7-D input (as the simulator does) and forward again."""
+    from isp.geometry.rotations import rot6d_to_matrix, matrix_to_rotvec
+
+    rot = Rotation.random(100, random_state=3).as_matrix()
+    a10 = np.concatenate([np.random.default_rng(1).normal(size=(100, 3)), rot[:, :, 0], rot[:, :, 1], np.ones((100, 1))], 1)
+    rotvec = matrix_to_rotvec(rot6d_to_matrix(a10[:, 3:9]))
+    np.testing.assert_allclose(Rotation.from_rotvec(rotvec).as_matrix(), rot, atol=1e-12)
+    a7 = np.concatenate([a10[:, :3], rotvec, a10[:, 9:]], 1)
+    np.testing.assert_allclose(actions_to_10d(a7), a10, atol=1e-12)
