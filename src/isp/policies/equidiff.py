@@ -1,0 +1,137 @@
+"""EquiDiff (Wang et al. 2024), the eye-in-hand variant the paper compares with: C8 about world z.
+
+The eye-in-hand image does not change under a world rotation, so a standard ResNet-18 encoder
+(GroupNorm, spatial softmax) gives INVARIANT features f, the same for every group element.
+Everything else is lifted to functions on C8 = {h_0, ..., h_7} (rotations by 2 pi k / 8 about z):
+for each h the vectors (eef position, rotation columns, action position and columns) are
+expressed in the frame of h, v -> h^-1 v, and scalars (gripper) are copied:
+
+    cond(h) = MLP([f_t, h^-1 p_t, h^-1 c1_t, h^-1 c2_t, q_t])   for t = 1..T, concatenated
+    e(h)    = ReLU(W [h^-1 a_pos, h^-1 a_c1, h^-1 a_c2, a_grip])  per action step
+    u(h)    = Linear(UNet(e(h), k, cond(h)))                       one U-Net over B * 8 sequences
+
+and the equivariant decoder averages back: vectors (1/8) sum_h h u_vec(h), scalars the mean of
+u_scalar(h). A world rotation g in C8 permutes the lifted inputs (h -> g^-1 h), so
+denoise(g O, g a, k) = g denoise(O, a, k) exactly. This is the same lifting as EquiDiff's escnn
+regular-representation embedding and output layer (an equivariant linear map from a vector to
+a regular field is w . (h^-1 v), and from regular fields back to a vector sum_h h M u(h)), with
+the same group-shared ConditionalUnet1D in between; EquiDiff's equivariant image encoder is
+replaced by the invariant one, as the eye-in-hand comparison requires.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, ClassVar
+
+import torch
+from torch import nn
+
+from isp.geometry.actions import ACTION_DIM
+from isp.geometry.groups import cyclic_group_z
+from isp.nn.resnet import ResNetImageEncoder
+from isp.nn.unet1d import ConditionalUnet1D
+from isp.policies.base import register_policy
+from isp.policies.diffusion import DiffusionConfig, DiffusionPolicyBase
+from isp.policies.diffusion_policy import PROPRIO_DIM, encode_images, proprio_features
+
+# 3-vector blocks of the proprioception [pos, c1, c2, gripper(2)] and of the action [pos, c1, c2, gripper]
+_VECTOR_BLOCKS = 3
+
+
+@dataclasses.dataclass
+class EquiDiffConfig(DiffusionConfig):
+    """EquiDiff sizes (defaults: the published MimicGen config).
+
+    Attributes:
+        group_order: N of the cyclic group C_N about world z.
+        down_dims: channels of the group-shared U-Net per level (512/1024/2048 as published;
+            preset "small": 256/512/1024).
+        action_embed_dim: channels of the lifted action per group element.
+        enc_hidden: observation feature size per group element and observation step.
+        kernel_size, n_groups, step_embed_dim: U-Net settings.
+        resnet_width, num_keypoints, image_feature_dim: the invariant image encoder.
+    """
+
+    presets: ClassVar[dict[str, dict[str, Any]]] = {
+        "small": {"down_dims": (256, 512, 1024)},
+        "tiny": {
+            "down_dims": (32, 64, 128),
+            "step_embed_dim": 32,
+            "action_embed_dim": 16,
+            "enc_hidden": 16,
+            "resnet_width": 8,
+            "num_keypoints": 8,
+            "image_feature_dim": 16,
+        },
+    }
+
+    group_order: int = 8
+    down_dims: tuple[int, ...] = (512, 1024, 2048)
+    action_embed_dim: int = 64
+    enc_hidden: int = 128
+    kernel_size: int = 5
+    n_groups: int = 8
+    step_embed_dim: int = 128
+    resnet_width: int = 64
+    num_keypoints: int = 32
+    image_feature_dim: int = 64
+
+
+@register_policy
+class EquiDiff(DiffusionPolicyBase):
+    """Invariant image features + C_N-lifted proprioception and action + shared U-Net + averaging decoder."""
+
+    name = "equidiff"
+    config_class = EquiDiffConfig
+    config: EquiDiffConfig
+
+    def __init__(self, config: EquiDiffConfig):
+        super().__init__(config)
+        # kept in float64 (cast where used) so that a float64 copy of the policy is exact
+        self.register_buffer("group", cyclic_group_z(config.group_order), persistent=False)
+        self.image_encoder = ResNetImageEncoder(config.image_feature_dim, config.resnet_width, config.num_keypoints)
+        hidden = config.enc_hidden
+        self.obs_mlp = nn.Sequential(nn.Linear(config.image_feature_dim + PROPRIO_DIM, hidden), nn.Mish(), nn.Linear(hidden, hidden))
+        self.action_embed = nn.Sequential(nn.Linear(ACTION_DIM, config.action_embed_dim), nn.ReLU())
+        self.unet = ConditionalUnet1D(
+            config.action_embed_dim,
+            global_cond_dim=config.n_obs_steps * hidden,
+            down_dims=config.down_dims,
+            kernel_size=config.kernel_size,
+            n_groups=config.n_groups,
+            step_embed_dim=config.step_embed_dim,
+        )
+        self.action_out = nn.Linear(config.action_embed_dim, ACTION_DIM)
+
+    def symmetry_group(self) -> torch.Tensor:
+        return cyclic_group_z(self.config.group_order)
+
+    def lift(self, x: torch.Tensor) -> torch.Tensor:
+        """(B, L, 3k + s) with k leading 3-vectors -> (B, |H|, L, 3k + s): vectors h^-1 v, scalars copied."""
+        B, L, D = x.shape
+        vectors = x[..., : 3 * _VECTOR_BLOCKS].unflatten(-1, (_VECTOR_BLOCKS, 3))  # (B, L, k, 3)
+        # (h^-1 v)_i = sum_j h_ji v_j
+        lifted = torch.einsum("gji,blkj->bglki", self.group.to(x.dtype), vectors).flatten(-2)
+        scalars = x[:, None, :, 3 * _VECTOR_BLOCKS :].expand(B, self.group.shape[0], L, D - 3 * _VECTOR_BLOCKS)
+        return torch.cat([lifted, scalars], dim=-1)
+
+    def encode_obs(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
+        """Normalised obs -> (B * |H|, T * enc_hidden) per-element condition."""
+        G = self.group.shape[0]
+        image = encode_images(self.image_encoder, obs["image"])  # (B, T, F), invariant
+        proprio = self.lift(proprio_features(obs))  # (B, G, T, 11)
+        B, _, T, _ = proprio.shape
+        features = torch.cat([image[:, None].expand(B, G, T, image.shape[-1]), proprio], dim=-1)
+        return self.obs_mlp(features).reshape(B * G, -1)
+
+    def denoise_with_cond(self, cond: torch.Tensor, noisy_action: torch.Tensor, timestep: torch.Tensor) -> torch.Tensor:
+        B, L, _ = noisy_action.shape
+        G = self.group.shape[0]
+        embedded = self.action_embed(self.lift(noisy_action)).reshape(B * G, L, -1)
+        timestep = torch.as_tensor(timestep, device=noisy_action.device).expand(B).repeat_interleave(G)
+        u = self.action_out(self.unet(embedded, timestep, cond)).view(B, G, L, ACTION_DIM)
+        vectors = u[..., : 3 * _VECTOR_BLOCKS].unflatten(-1, (_VECTOR_BLOCKS, 3))  # (B, G, L, k, 3)
+        vectors = torch.einsum("gij,bglkj->blki", self.group.to(u.dtype), vectors).flatten(-2) / G
+        scalars = u[..., 3 * _VECTOR_BLOCKS :].mean(1)
+        return torch.cat([vectors, scalars], dim=-1)

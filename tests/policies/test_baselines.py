@@ -1,0 +1,164 @@
+"""The baselines behind make_policy: Diffusion Policy, EquiDiff (C8) and ACT, at their tiny presets."""
+
+import pytest
+import torch
+
+import isp
+from isp.geometry.actions import rotate_action, rotate_observation
+from isp.geometry.groups import cyclic_group_z
+from isp.geometry.normalization import PositionNormalizer
+from isp.geometry.rotations import matrix_to_quat, random_rotations, rot6d_to_matrix, rotation_about_z
+from isp.policies.config import build_config
+from isp.policies.diffusion_policy import DiffusionPolicyConfig
+
+METHODS = ["diffusion_policy", "equidiff", "act"]
+CENTER = torch.tensor([0.0, 0.0, 0.8])
+
+
+def make_obs(B, T, generator, size=36, dtype=torch.float32):
+    return {
+        "image": torch.randint(0, 256, (B, T, 3, size, size), generator=generator, dtype=torch.uint8),
+        "eef_pos": (torch.randn(B, T, 3, generator=generator, dtype=torch.float64) * 0.1 + CENTER).to(dtype),
+        "eef_quat": matrix_to_quat(random_rotations(B * T, generator)).reshape(B, T, 4).to(dtype),
+        "gripper_qpos": (torch.rand(B, T, 2, generator=generator, dtype=torch.float64) * 0.04).to(dtype),
+    }
+
+
+def make_action(B, H, generator):
+    rot = random_rotations(B * H, generator).float().reshape(B, H, 3, 3)
+    pos = torch.randn(B, H, 3, generator=generator) * 0.1 + CENTER
+    grip = torch.rand(B, H, 1, generator=generator) * 2 - 1
+    return torch.cat([pos, rot[..., 0], rot[..., 1], grip], -1)
+
+
+def tiny(name, **overrides):
+    """The tiny preset at 32x32 images (tests feed 36x36: the policy crops)."""
+    torch.manual_seed(0)
+    policy = isp.make_policy(name, "tiny", **{"image_shape": (3, 32, 32), **overrides})
+    policy.set_normalizer(PositionNormalizer(tuple(CENTER.tolist()), 0.3))
+    return policy
+
+
+def batch_for(policy, B, generator):
+    c = policy.config
+    return {"obs": make_obs(B, c.n_obs_steps, generator), "action": make_action(B, c.horizon, generator)}
+
+
+def assert_valid_actions(action, policy, B):
+    assert action.shape == (B, policy.config.n_action_steps, 10)
+    assert torch.isfinite(action).all()
+    rot = rot6d_to_matrix(action[..., 3:9])
+    torch.testing.assert_close(action[..., 3:6], rot[..., 0], atol=1e-5, rtol=0)
+    torch.testing.assert_close(action[..., 6:9], rot[..., 1], atol=1e-5, rtol=0)
+
+
+def predict(policy, obs, seed=0):
+    return policy.predict_action(obs, generator=torch.Generator().manual_seed(seed))
+
+
+@pytest.mark.parametrize("name", METHODS)
+def test_training_lowers_the_loss(name, generator):
+    """A few AdamW steps on one tiny batch with the SAME noise, steps, crops and dropout every time
+    (a fixed regression problem) must cut the loss."""
+    policy = tiny(name)
+    batch = batch_for(policy, 4, generator)
+
+    def loss_at_fixed_draws():
+        torch.manual_seed(42)
+        return policy.compute_loss(batch)
+
+    with torch.no_grad():
+        before = loss_at_fixed_draws().item()
+    optimiser = torch.optim.AdamW(policy.parameters(), lr=3e-3)
+    for _ in range(20):
+        optimiser.zero_grad()
+        loss_at_fixed_draws().backward()
+        optimiser.step()
+    with torch.no_grad():
+        after = loss_at_fixed_draws().item()
+    print(f"{name}: loss {before:.4f} -> {after:.4f}")
+    assert after < 0.5 * before, (before, after)
+
+
+@pytest.mark.parametrize("name", METHODS)
+def test_predict_action_and_save_load(name, generator, tmp_path):
+    policy = tiny(name).eval()
+    obs = make_obs(3, policy.config.n_obs_steps, generator)
+    action = predict(policy, obs)
+    assert_valid_actions(action, policy, 3)
+    assert torch.equal(action, predict(policy, obs))  # deterministic given the seed
+    policy.save_pretrained(tmp_path / name)
+    loaded = isp.load_policy(tmp_path / name, expected_policy=name)
+    assert type(loaded) is type(policy) and loaded.config == policy.config
+    assert torch.equal(predict(loaded, obs), action)
+
+
+def test_presets_and_defaults():
+    config = build_config(DiffusionPolicyConfig)
+    assert config.down_dims == (256, 512, 1024) and config.resnet_width == 64 and config.num_keypoints == 32
+    assert build_config(DiffusionPolicyConfig, "large").down_dims == (512, 1024, 2048)
+    act = isp.policies.base.policy_class("act").config_class()
+    assert (act.hidden_dim, act.enc_layers, act.dec_layers, act.nheads, act.dim_feedforward, act.latent_dim, act.kl_weight) == (
+        512, 4, 7, 8, 3200, 32, 10.0,
+    )
+    equidiff = isp.policies.base.policy_class("equidiff").config_class()
+    assert equidiff.group_order == 8 and equidiff.down_dims == (512, 1024, 2048)
+
+
+def _relative_error(policy, obs, noisy, k, g):
+    out = policy.denoise(obs, noisy, k)
+    moved = policy.denoise(rotate_observation(obs, g), rotate_action(noisy, g), k)
+    return ((moved - rotate_action(out, g)).norm() / out.norm()).item()
+
+
+def test_equidiff_is_c8_equivariant(generator):
+    """denoise(g O, g a, k) = g denoise(O, a, k) for all g in C8 (image held fixed), float64."""
+    policy = tiny("equidiff").double().eval()
+    group = policy.symmetry_group()
+    torch.testing.assert_close(group, cyclic_group_z(8))
+    obs = make_obs(2, policy.config.n_obs_steps, generator, size=32, dtype=torch.float64)
+    obs["eef_pos"] = obs["eef_pos"] - CENTER.double()  # denoise takes normalised obs: rotate about 0
+    noisy = torch.randn(2, policy.config.horizon, 10, generator=generator, dtype=torch.float64)
+    k = torch.tensor([3, 77])
+    errors = [_relative_error(policy, obs, noisy, k, g) for g in group]
+    print("EquiDiff C8 errors:", " ".join(f"{e:.1e}" for e in errors))
+    assert max(errors) <= 1e-8
+    outside = [_relative_error(policy, obs, noisy, k, g) for g in [rotation_about_z(0.3), *random_rotations(2, generator)]]
+    print("EquiDiff errors outside C8 (z 0.3 rad, 2 random):", " ".join(f"{e:.2e}" for e in outside))
+
+
+def test_diffusion_policy_claims_no_symmetry(generator):
+    policy = tiny("diffusion_policy").double().eval()
+    torch.testing.assert_close(policy.symmetry_group(), torch.eye(3, dtype=torch.float64)[None])
+    obs = make_obs(2, policy.config.n_obs_steps, generator, size=32, dtype=torch.float64)
+    obs["eef_pos"] = obs["eef_pos"] - CENTER.double()
+    noisy = torch.randn(2, policy.config.horizon, 10, generator=generator, dtype=torch.float64)
+    error = _relative_error(policy, obs, noisy, torch.tensor([3, 77]), rotation_about_z(torch.pi / 2))
+    print(f"Diffusion Policy error under a 90-degree z rotation: {error:.2e}")
+    assert error > 1e-3  # the equivariance check can tell a non-equivariant network
+
+
+def test_act_temporal_ensembling(generator, monkeypatch):
+    policy = tiny("act", temporal_ensemble=True, n_action_steps=2, horizon=4).eval()
+    obs = make_obs(1, 1, generator)
+    chunks = iter([make_action(1, 4, generator) for _ in range(3)])
+    stored = []
+
+    def fake_chunk(_obs):
+        stored.append(next(chunks))
+        return stored[-1]
+
+    monkeypatch.setattr(policy, "predict_chunk", fake_chunk)
+    first = policy.predict_action(obs)
+    torch.testing.assert_close(first[..., :3], stored[0][:, :2, :3])
+    second = policy.predict_action(obs)  # steps 2, 3: chunk 0 (its steps 2, 3) and chunk 1 (its steps 0, 1)
+    w = torch.exp(-0.01 * torch.arange(2.0))
+    w = w / w.sum()
+    expected = w[0] * stored[0][:, 2:4] + w[1] * stored[1][:, 0:2]
+    torch.testing.assert_close(second[..., :3], expected[..., :3])
+    torch.testing.assert_close(second[..., 9], expected[..., 9])
+    assert_valid_actions(second, policy, 1)
+    assert len(policy._ensemble) == 1  # chunk 0 covers no future step any more
+    policy.reset()
+    third = policy.predict_action(obs)
+    torch.testing.assert_close(third[..., :3], stored[2][:, :2, :3])
