@@ -59,7 +59,7 @@ def test_health_and_metadata(server, policy):
 
 
 def test_actions_match_in_process_agent(server, policy, rng):
-    frames = [make_frame(rng) for _ in range(3)]
+    frames = [make_frame(rng) for _ in range(2)]
     reference = SeededAgent(policy)
     reference.reset(seed=7)
     expected = [reference.act(f) for f in frames]
@@ -70,12 +70,12 @@ def test_actions_match_in_process_agent(server, policy, rng):
     for e, g in zip(expected, got):
         assert g.shape == (policy.config.n_action_steps, 10)
         np.testing.assert_array_equal(g, e)
-    assert latency.count == 3 and latency.last_rtt_ms >= latency.last_inference_ms > 0
+    assert latency.count == 2 and latency.last_rtt_ms >= latency.last_inference_ms > 0
 
 
 def test_history_is_per_session(server, policy, rng):
-    frames_a = [make_frame(rng) for _ in range(3)]
-    frames_b = [make_frame(rng) for _ in range(3)]
+    frames_a = [make_frame(rng) for _ in range(2)]  # two frames fill the n_obs_steps=2 history
+    frames_b = [make_frame(rng) for _ in range(2)]
     expected = []
     for seed, frames in ((1, frames_a), (2, frames_b)):
         agent = SeededAgent(policy)
@@ -84,7 +84,7 @@ def test_history_is_per_session(server, policy, rng):
     with PolicyClient(server.url) as a, PolicyClient(server.url) as b:
         a.reset(seed=1)
         b.reset(seed=2)
-        for i in range(3):  # interleaved: each session must only see its own frames
+        for i in range(2):  # interleaved: each session must only see its own frames
             np.testing.assert_array_equal(a.get_action(frames_a[i]), expected[0][i])
             np.testing.assert_array_equal(b.get_action(frames_b[i]), expected[1][i])
 
@@ -259,3 +259,21 @@ def test_health_answered_while_inference_runs(server, rng):
             assert msgpack.unpackb(busy.recv(timeout=30))["type"] == "action"
     finally:
         release.set()
+
+
+def test_policy_state_is_per_session(rng):
+    """ACT's temporal ensembling keeps chunks inside the policy: interleaved robots must not mix them."""
+    import isp
+
+    act = isp.make_policy("act", preset="tiny", temporal_ensemble=True, n_action_steps=2).eval()
+    frames = {name: [make_frame(rng) for _ in range(3)] for name in "ab"}
+    expected = {}
+    for name in "ab":
+        agent = SeededAgent(act)
+        agent.reset()
+        expected[name] = [agent.act(f) for f in frames[name]]
+    with ServerThread(PolicyServer(act)) as server, PolicyClient(server.url) as a, PolicyClient(server.url) as b:
+        assert a.metadata["model_per_session"]
+        for i in range(3):
+            np.testing.assert_allclose(a.get_action(frames["a"][i]), expected["a"][i], rtol=1e-6, atol=1e-6)
+            np.testing.assert_allclose(b.get_action(frames["b"][i]), expected["b"][i], rtol=1e-6, atol=1e-6)

@@ -1,7 +1,9 @@
 """The policy server: one model, many robot sessions, over WebSocket + msgpack (asyncio).
 
 * The model is loaded once and shared; each connection is a session with its own
-  :class:`SeededAgent` (observation history, optional seeded sampling) and camera pipeline.
+  :class:`SeededAgent` (observation history, optional seeded sampling). A policy with
+  per-episode state of its own (it overrides ``reset()``, e.g. ACT's temporal ensembling) gets
+  a copy per session instead, so robots never share that state.
 * Inference runs on ONE worker thread, so the event loop keeps answering health and metadata
   while a chunk is computed; each session has at most one request in flight (a second one is
   answered ``busy``), so the work queue holds at most ``max_sessions`` jobs.
@@ -15,6 +17,7 @@
 from __future__ import annotations
 
 import asyncio
+import copy
 import hmac
 import ipaddress
 import itertools
@@ -98,7 +101,10 @@ class PolicyServer:
         self.host, self.port, self.token = host, port, token
         self.max_payload, self.max_sessions = max_payload, max_sessions
         self.checkpoint_metadata = checkpoint_metadata or {}
-        self.sessions: dict[int, Session] = {}
+        # A policy that overrides reset() keeps per-episode state (e.g. ACT's temporal ensembling):
+        # sharing it would mix robots, so each session gets its own copy.
+        self.per_session_model = type(policy).reset is not Policy.reset
+        self.sessions: dict[int, Session | None] = {}  # None: being set up
         self._ids = itertools.count(1)
         self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="isp-infer")
         self._server: Server | None = None
@@ -151,8 +157,19 @@ class PolicyServer:
         if len(self.sessions) >= self.max_sessions:  # two handshakes raced past the check above
             await ws.close(1013, f"server full: {self.max_sessions} sessions open")
             return
-        session = Session(next(self._ids), SeededAgent(self.policy, self.device))
-        self.sessions[session.id] = session
+        session_id = next(self._ids)
+        self.sessions[session_id] = None  # reserves the slot while the agent is built
+        try:
+            policy = self.policy
+            if self.per_session_model:  # its own copy of the per-episode state (weights copied too)
+                policy = await asyncio.get_running_loop().run_in_executor(None, copy.deepcopy, self.policy)
+            agent = SeededAgent(policy, self.device)
+            agent.reset()
+        except BaseException:
+            del self.sessions[session_id]
+            raise
+        session = Session(session_id, agent)
+        self.sessions[session_id] = session
         try:
             async for payload in ws:
                 await self._dispatch(ws, session, payload)
@@ -279,6 +296,7 @@ class PolicyServer:
                 "then": f"centre crop to {h}x{w} by the policy, scaled to [0, 1]",
             },
             "deterministic_sampling": takes_generator(self.policy),
+            "model_per_session": self.per_session_model,
             "max_payload": self.max_payload,
             "max_sessions": self.max_sessions,
             "device": str(self.device),
