@@ -182,7 +182,7 @@ class ACTPolicy(Policy):
         image_tokens = (features + self.image_positions + self.step_embed).flatten(1, 2)
         extra = torch.cat([self.latent_proj(z)[:, None], self.proprio_proj(proprio_features(obs))], 1) + self.token_embed
         memory = self.encoder(torch.cat([extra, image_tokens], 1))
-        out = self.decoder(self.queries.expand(B, -1, -1), memory)
+        out = self.decoder(self.queries.repeat(B, 1, 1), memory)
         return self.action_head(out)
 
     # ----- the API ---------------------------------------------------------------------------
