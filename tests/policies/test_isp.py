@@ -1,0 +1,122 @@
+"""ISP-SO(3) / ISP-SO(2): whole-denoiser equivariance, API shapes, save/load, config."""
+
+import math
+
+import pytest
+import torch
+
+import isp
+from isp.errors import ConfigError
+from isp.policies.base import policy_class
+from isp.geometry.actions import rotate_action, rotate_observation
+from isp.geometry.groups import cyclic_group_z, icosahedral_group
+from isp.geometry.rotations import matrix_to_quat, random_rotations, rotation_about_z
+
+
+def make(name, **overrides):
+    torch.manual_seed(0)
+    return isp.make_policy(name, "tiny", **overrides)
+
+
+def random_obs(config, B, generator, dtype=torch.float64):
+    T = config.n_obs_steps
+    return {
+        "image": torch.rand(B, T, *config.image_shape, generator=generator, dtype=dtype),
+        "eef_pos": 0.5 * torch.randn(B, T, 3, generator=generator, dtype=dtype),
+        "eef_quat": matrix_to_quat(random_rotations(B * T, generator)).reshape(B, T, 4).to(dtype),
+        "gripper_qpos": torch.randn(B, T, 2, generator=generator, dtype=dtype),
+    }
+
+
+def relative_errors(policy, rotations, generator):
+    """max over the batch of |denoise(g O, g a, k) - g denoise(O, a, k)| / |g denoise(O, a, k)| per g."""
+    config = policy.config
+    obs = random_obs(config, 1, generator)
+    action = torch.randn(1, config.horizon, 10, generator=generator, dtype=torch.float64)
+    k = torch.tensor([37])
+    n = len(rotations)
+    with torch.no_grad():
+        base = policy.denoise(obs, action, k)
+        tiled = {key: value.expand(n, *value.shape[1:]) for key, value in obs.items()}
+        g = rotations.view(n, 1, 3, 3)
+        moved = policy.denoise(rotate_observation(tiled, g), rotate_action(action.expand(n, -1, -1), g), k.expand(n))
+    expected = rotate_action(base.expand(n, -1, -1), g)
+    return (moved - expected).flatten(1).norm(dim=1) / expected.flatten(1).norm(dim=1)
+
+
+@pytest.mark.parametrize("name,group", [("isp_so3", "I60"), ("isp_so2", "C8")])
+def test_whole_denoiser_is_exactly_H_equivariant(name, group):
+    policy = make(name).double().eval()
+    H = policy.symmetry_group()
+    assert torch.allclose(H, icosahedral_group() if group == "I60" else cyclic_group_z(8))
+    generator = torch.Generator().manual_seed(1)
+    in_group = relative_errors(policy, H, generator)
+    assert in_group.max() <= 1e-8, in_group.max()
+    outside = relative_errors(policy, random_rotations(4, generator), generator)
+    about_z = relative_errors(policy, rotation_about_z(torch.tensor([0.3, 1.1, 2.0, 2.9])), generator)
+    print(f"\n{name} (tiny, float64): in-group max rel. error {in_group.max():.1e} over {len(H)} elements; "
+          f"random SO(3) rotations {outside.mean():.1e} (mean); random z rotations {about_z.mean():.1e} (mean)")
+
+
+def test_encoder_runs_once_per_predict_action_and_actions_are_valid():
+    policy = make("isp_so3").eval()
+    policy.set_sampler("ddim", 3)
+    calls = []
+    policy.sphere_encoder.register_forward_hook(lambda *args: calls.append(1))
+    obs = random_obs(policy.config, 2, torch.Generator().manual_seed(2), torch.float32)
+    obs["image"] = (obs["image"] * 255).to(torch.uint8)
+    action = policy.predict_action(obs, generator=torch.Generator().manual_seed(3))
+    assert action.shape == (2, policy.config.n_action_steps, 10)
+    assert len(calls) == 1
+    c0, c1 = action[..., 3:6], action[..., 6:9]
+    assert torch.allclose(c0.norm(dim=-1), torch.ones(2, 8), atol=1e-5)
+    assert torch.allclose(c1.norm(dim=-1), torch.ones(2, 8), atol=1e-5)
+    assert (c0 * c1).sum(-1).abs().max() < 1e-5
+
+
+def test_loss_and_gradients():
+    policy = make("isp_so2").train()
+    generator = torch.Generator().manual_seed(4)
+    obs = random_obs(policy.config, 3, generator, torch.float32)
+    obs["image"] = torch.rand(3, 1, 3, 50, 50, generator=generator)  # larger images are cropped
+    batch = {"obs": obs, "action": torch.randn(3, policy.config.horizon, 10, generator=generator)}
+    loss = policy.compute_loss(batch)
+    assert loss.ndim == 0 and torch.isfinite(loss)
+    loss.backward()
+    missing = [n for n, p in policy.named_parameters() if p.grad is None or not torch.isfinite(p.grad).all()]
+    assert not missing, missing
+
+
+def test_save_load_gives_identical_outputs(tmp_path):
+    policy = make("isp_so3").eval()
+    generator = torch.Generator().manual_seed(5)
+    obs = random_obs(policy.config, 2, generator, torch.float32)
+    action = torch.randn(2, policy.config.horizon, 10, generator=generator)
+    k = torch.tensor([3, 90])
+    policy.save_pretrained(tmp_path / "ckpt")
+    loaded = isp.load_policy(tmp_path / "ckpt", expected_policy="isp_so3")
+    assert type(loaded) is type(policy) and loaded.config == policy.config
+    with torch.no_grad():
+        assert torch.equal(loaded.denoise(obs, action, k), policy.denoise(obs, action, k))
+    # fixed constants are rebuilt, not stored
+    assert not any("to_grid" in key or "wigner" in key for key in loaded.state_dict())
+
+
+def test_configs_and_presets():
+    so3 = isp.make_policy("isp_so3", "tiny").config
+    so2 = isp.make_policy("isp_so2", "tiny").config
+    assert (so3.group, so3.n_obs_steps, so2.group, so2.n_obs_steps) == ("I60", 2, "C8", 1)
+    default = policy_class("isp_so3").config_class()
+    assert (default.lmax, default.encoder_out_channels, default.sphere_channels) == (6, 1024, (64, 64, 128))
+    assert (default.down_dims, default.kernel_size, default.step_embed_dim) == ((256, 512, 1024), 5, 128)
+    with pytest.raises(ConfigError, match="group"):
+        isp.make_policy("isp_so3", "tiny", group="D4")
+    with pytest.raises(ConfigError, match="activation"):
+        isp.make_policy("isp_so3", "tiny", activation="tanh")
+
+
+def test_sampling_offsets_enlarge_S_and_keep_equivariance():
+    policy = make("isp_so2", sampling_offsets=2).double().eval()
+    assert policy.n_elements == 16
+    errors = relative_errors(policy, policy.symmetry_group(), torch.Generator().manual_seed(6))
+    assert errors.max() <= 1e-8
