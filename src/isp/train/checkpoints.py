@@ -44,7 +44,7 @@ def copy_checkpoint(source: Path, target: Path) -> Path:
 
 @dataclass(frozen=True)
 class BestEntry:
-    epoch: int
+    epoch: int  # epochs completed when it was evaluated
     success: float
 
     @property

@@ -61,6 +61,7 @@ class TrainConfig:
         eval_seed: first episode seed of every evaluation.
         eval_workers: simulator worker processes of an evaluation.
         eval_videos: episodes recorded as video per evaluation.
+        eval_horizon: steps per evaluation episode; None = the task's horizon (MimicGen's).
         checkpoint_every: write ``checkpoints/latest`` every this many epochs (and at the end).
         top_k: keep the k checkpoints with the highest success rate (``checkpoints/best-*``).
         log_every: optimiser steps between two training-loss entries in the logs.
@@ -91,6 +92,7 @@ class TrainConfig:
     eval_seed: int = 100_000
     eval_workers: int = 1
     eval_videos: int = 1
+    eval_horizon: int | None = None
     checkpoint_every: int = 10
     top_k: int = 3
     log_every: int = 10
@@ -107,6 +109,8 @@ class TrainConfig:
         for name in non_negative:
             if getattr(self, name) < 0:
                 raise ConfigError(f"train.{name} must be >= 0, got {getattr(self, name)}")
+        if self.eval_horizon is not None and self.eval_horizon < 1:
+            raise ConfigError(f"train.eval_horizon must be >= 1 or None, got {self.eval_horizon}")
         for name in ("epochs", "max_steps", "rollout_every"):
             value = getattr(self, name)
             if value is not None and value < (0 if name == "rollout_every" else 1):

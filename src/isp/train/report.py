@@ -94,7 +94,7 @@ def write_report(run_dir: str | Path, status: str = "running", extra: dict[str, 
         ("optimiser steps", str(epochs[-1]["step"]) if epochs else "0"),
         ("global batch", f"{train['batch_size']}" + (f" ({info['world_size']} processes)" if info.get("world_size", 1) > 1 else "")),
         ("device", info.get("device")),
-        ("wall time", _duration(epochs[-1]["time"]) if epochs else None),
+        ("wall time", _duration(info["wall_time_s"]) if "wall_time_s" in info else None),
         ("seed", str(train["seed"])),
     ]
     lines += ["| | |", "|---|---|"] + [f"| {k} | {v} |" for k, v in rows if v is not None] + [""]

@@ -293,7 +293,7 @@ class Trainer:
 
     def _metadata(self) -> dict[str, Any]:
         return {"epoch": self.epoch, "step": self.step, "run": self.run_dir.name, "ema": self.ema is not None,
-                "dataset": str(self.config.data.path), "env_name": self.env_name, "task": self.eval_task or self.train_cfg.eval_task}
+                "dataset": str(self.config.data.path), "env_name": self.env_name, "task": self.eval_task or self.train_cfg.eval_task, "eval_env": self.eval_env}
 
     def _check_replicas(self) -> None:
         """Data-parallel processes must hold the same weights; a divergence is a bug, never saved."""
@@ -343,19 +343,24 @@ class Trainer:
         """Rollouts of the EMA policy in the simulator (rank 0); the others wait."""
         result = None
         if self.ctx.is_main:
-            from isp.train.evaluation import evaluate_checkpoint
+            from isp.train.evaluation import LoadedAgentFactory, evaluate_agent, evaluate_checkpoint
 
-            snapshot = self.ckpt_root / EVAL_SNAPSHOT
-            self.deploy_policy().save_pretrained(snapshot, metadata=self._metadata())
             tc = self.train_cfg
+            common = dict(
+                task=self.eval_task, episodes=tc.n_eval_episodes, seed=tc.eval_seed, workers=tc.eval_workers,
+                videos=tc.eval_videos, video_dir=self.run_dir / "videos" / f"epoch{self.epoch:05d}", device=str(self.device),
+                env_kwargs=self.eval_env, echo=self.say, video_root=self.run_dir, progress=False,
+            )
             saved = rng_state()
             try:
-                result = evaluate_checkpoint(
-                    snapshot, task=self.eval_task, episodes=tc.n_eval_episodes, seed=tc.eval_seed, workers=tc.eval_workers,
-                    videos=tc.eval_videos, video_dir=self.run_dir / "videos" / f"epoch{self.epoch:05d}",
-                    device=str(self.device), echo=self.say, video_root=self.run_dir,
-                )
+                if tc.eval_workers > 1:  # the workers load the EMA weights from a snapshot
+                    snapshot = self.ckpt_root / EVAL_SNAPSHOT
+                    self.deploy_policy().save_pretrained(snapshot, metadata=self._metadata())
+                    result = evaluate_checkpoint(snapshot, **common)
+                else:
+                    result = evaluate_agent(LoadedAgentFactory(self.deploy_policy(), str(self.device)), self.config.policy, **common)
             finally:
+                self.policy.train()
                 set_rng_state(saved)
         dist_utils.barrier(self.ctx)
         return result
@@ -383,6 +388,13 @@ class Trainer:
             self._on_main(lambda: check_new_run_dir(self.run_dir, self.config))
         self._build_data()
         self.eval_task = self._resolve_eval_task()
+        self.eval_env: dict[str, Any] = {}
+        if self.eval_task is not None:
+            from isp.train.evaluation import eval_env_kwargs
+
+            self.eval_env = eval_env_kwargs(self.config.data.path, self.eval_task)
+            if self.train_cfg.eval_horizon is not None:
+                self.eval_env["horizon"] = self.train_cfg.eval_horizon
         self._build_model()
         # nothing is written before the data, the task and the policy have been checked
         if self.resume:
@@ -500,13 +512,14 @@ class Trainer:
             self._last_success = evaluated["eval/success_rate"]
             if self.logger is not None:
                 self.logger.log("eval", self.step, epoch, self.elapsed(), evaluated)
-            admitted, dropped = self.top_k.admit(epoch, evaluated["eval/success_rate"])
+            admitted, dropped = self.top_k.admit(done, evaluated["eval/success_rate"])
         if rollout or final or done % tc.checkpoint_every == 0:
             path = self._save_latest(finished=final)
             if self.ctx.is_main:
                 self.top_k.materialize(admitted, dropped, path)
         if self.ctx.is_main and (rollout or final):
-            write_report(self.run_dir, status="finished" if final else "running", extra=self.report_info)
+            write_report(self.run_dir, status="finished" if final else "running",
+                         extra={**self.report_info, "wall_time_s": self.elapsed()})
 
     _last_success: float | None = None
     _epoch_loss: float = math.nan

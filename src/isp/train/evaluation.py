@@ -1,0 +1,151 @@
+"""Simulator evaluation of a checkpoint: a picklable agent factory and a JSON-ready summary.
+
+:class:`CheckpointAgentFactory` is what :func:`isp.sim.evaluate.evaluate` calls once in every
+worker process: it loads the checkpoint there (``isp.load_policy``) and wraps it in a
+:class:`~isp.policies.agent.PolicyAgent`, so no model crosses a process boundary.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+import torch
+
+from isp.errors import CheckpointError
+from isp.policies.agent import PolicyAgent
+from isp.policies.base import Policy, load_policy, read_checkpoint
+
+
+@dataclass(frozen=True)
+class CheckpointAgentFactory:
+    """Zero-argument, picklable: ``factory()`` -> a PolicyAgent of the checkpoint in ``checkpoint``.
+
+    ``threads`` bounds torch's intra-op threads in the worker (several workers share the cores).
+    """
+
+    checkpoint: str
+    device: str = "cpu"
+    expected_policy: str | None = None
+    threads: int | None = None
+
+    def __call__(self) -> PolicyAgent:
+        if self.threads is not None:
+            torch.set_num_threads(self.threads)
+        policy = load_policy(self.checkpoint, expected_policy=self.expected_policy, map_location=self.device)
+        return PolicyAgent(policy, device=self.device)
+
+
+@dataclass(frozen=True)
+class LoadedAgentFactory:
+    """``factory()`` -> a PolicyAgent around a policy already in memory (in-process evaluation only:
+    a training run evaluates its EMA weights without writing and re-reading them)."""
+
+    policy: Policy
+    device: str = "cpu"
+
+    def __call__(self) -> PolicyAgent:
+        return PolicyAgent(self.policy, device=self.device)
+
+
+def eval_env_kwargs(dataset_path: str | os.PathLike | None, task: str) -> dict[str, Any]:
+    """``make_env`` keyword arguments for ``task``: the dataset's camera, image size and horizon when
+    the dataset was recorded in that task (its ``env_args``), the simulator's defaults otherwise."""
+    from isp.sim.env import env_kwargs_from_args
+
+    if dataset_path is None or not Path(dataset_path).is_file():
+        return {}
+    from isp.data.reader import open_hdf5, read_env_args
+
+    with open_hdf5(dataset_path) as f:
+        env_args = read_env_args(f, str(dataset_path))
+    if not env_args:
+        return {}
+    try:
+        kwargs = env_kwargs_from_args(env_args)
+    except Exception:  # a file from another simulator set-up: keep the defaults
+        return {}
+    if kwargs.get("task") != task:
+        return {"image_size": kwargs["image_size"]} if "image_size" in kwargs else {}
+    return {k: v for k, v in kwargs.items() if k != "task"}
+
+
+def evaluate_agent(
+    factory: Callable[[], PolicyAgent],
+    policy_name: str,
+    task: str,
+    episodes: int,
+    seed: int = 100_000,
+    workers: int = 1,
+    videos: int = 0,
+    video_dir: str | os.PathLike | None = None,
+    device: str = "cpu",
+    env_kwargs: dict[str, Any] | None = None,
+    echo: Callable[[str], None] = print,
+    video_root: str | os.PathLike | None = None,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Run ``episodes`` seeded episodes (seeds ``seed, seed + 1, ...``) of the agents ``factory`` builds.
+
+    Returns ``{"eval/success_rate", "eval/mean_length", "eval/seconds", "task", "episodes", "seed",
+    "videos", "per_episode"}``; video paths are relative to ``video_root`` when given.
+    """
+    from isp.sim.evaluate import evaluate
+
+    echo(f"[eval] {policy_name} on {task!r}: {episodes} episodes (seeds {seed}..{seed + episodes - 1}), "
+         f"{workers} worker(s) on {device}, {videos} video(s); starting the simulator ...")
+    start = time.perf_counter()
+    result = evaluate(factory, task, list(range(seed, seed + episodes)), workers=workers, n_videos=videos,
+                      video_dir=video_dir, env_kwargs=env_kwargs, progress=progress)
+    lengths = [e.steps for e in result.episodes]
+    root = Path(video_root) if video_root is not None else None
+    video_paths = [str(Path(v).relative_to(root)) if root is not None else str(v) for v in result.videos]
+    summary = {
+        "eval/success_rate": float(result.success_rate),
+        "eval/mean_length": float(sum(lengths) / len(lengths)) if lengths else None,
+        "eval/seconds": time.perf_counter() - start,
+        "task": task,
+        "episodes": len(result.episodes),
+        "seed": seed,
+        "videos": video_paths,
+        "per_episode": [{"seed": e.seed, "success": e.success, "steps": e.steps} for e in result.episodes],
+    }
+    echo(f"[eval] success rate {100 * summary['eval/success_rate']:.1f}% over {summary['episodes']} episodes "
+         f"in {summary['eval/seconds']:.0f} s")
+    return summary
+
+
+def evaluate_checkpoint(
+    checkpoint: str | os.PathLike,
+    task: str,
+    episodes: int,
+    workers: int = 1,
+    device: str = "cpu",
+    expected_policy: str | None = None,
+    **kwargs: Any,
+) -> dict[str, Any]:
+    """:func:`evaluate_agent` with the policy of ``checkpoint``: loaded here (a broken checkpoint fails
+    in one line before any simulator starts) and used in-process, or re-loaded in every worker."""
+    checkpoint = Path(checkpoint)
+    policy = load_policy(checkpoint, expected_policy=expected_policy, map_location=device)
+    name = policy.name
+    if workers <= 1:
+        factory: Callable[[], PolicyAgent] = LoadedAgentFactory(policy, device)
+    else:
+        del policy
+        threads = max(1, (os.cpu_count() or 1) // workers) if device == "cpu" else None  # workers share the cores
+        factory = CheckpointAgentFactory(str(checkpoint), device=device, expected_policy=name, threads=threads)
+    return evaluate_agent(factory, name, task, episodes, workers=workers, device=device, **kwargs)
+
+
+def write_results(path: Path, summary: dict[str, Any], checkpoint: Path) -> None:
+    from isp.atomic import atomic_write_text
+
+    if not checkpoint.is_dir():
+        raise CheckpointError(f"{checkpoint}: not a checkpoint directory")
+    payload = {"checkpoint": str(checkpoint), "metadata": read_checkpoint(checkpoint).get("metadata", {}), **summary}
+    atomic_write_text(path, json.dumps(payload, indent=2))
