@@ -29,6 +29,7 @@ from torch import nn
 
 from isp.geometry.actions import ACTION_DIM
 from isp.geometry.groups import cyclic_group_z
+from isp.nn.group_sampling import FrameDecoder, vectors_to_frames
 from isp.nn.resnet import ResNetImageEncoder
 from isp.nn.unet1d import ConditionalUnet1D
 from isp.policies.base import register_policy
@@ -88,8 +89,9 @@ class EquiDiff(DiffusionPolicyBase):
 
     def __init__(self, config: EquiDiffConfig):
         super().__init__(config)
-        # kept in float64 (cast where used) so that a float64 copy of the policy is exact
-        self.register_buffer("group", cyclic_group_z(config.group_order), persistent=False)
+        # per element u(h) = [gripper, pos, c1, c2] -> (mean_h u_grip(h), (1/|H|) sum_h h u_vec(h));
+        # the decoder also holds the group matrices (float64-exact after .double())
+        self.decoder = FrameDecoder(cyclic_group_z(config.group_order), n_scalars=1, n_vectors=_VECTOR_BLOCKS)
         self.image_encoder = ResNetImageEncoder(config.image_feature_dim, config.resnet_width, config.num_keypoints)
         hidden = config.enc_hidden
         self.obs_mlp = nn.Sequential(nn.Linear(config.image_feature_dim + PROPRIO_DIM, hidden), nn.Mish(), nn.Linear(hidden, hidden))
@@ -107,13 +109,17 @@ class EquiDiff(DiffusionPolicyBase):
     def symmetry_group(self) -> torch.Tensor:
         return cyclic_group_z(self.config.group_order)
 
+    @property
+    def group(self) -> torch.Tensor:
+        return self.decoder.S
+
     def lift(self, x: torch.Tensor) -> torch.Tensor:
         """(B, L, 3k + s) with k leading 3-vectors -> (B, |H|, L, 3k + s): vectors h^-1 v, scalars copied."""
         B, L, D = x.shape
-        vectors = x[..., : 3 * _VECTOR_BLOCKS].unflatten(-1, (_VECTOR_BLOCKS, 3))  # (B, L, k, 3)
-        # (h^-1 v)_i = sum_j h_ji v_j
-        lifted = torch.einsum("gji,blkj->bglki", self.group.to(x.dtype), vectors).flatten(-2)
-        scalars = x[:, None, :, 3 * _VECTOR_BLOCKS :].expand(B, self.group.shape[0], L, D - 3 * _VECTOR_BLOCKS)
+        G = self.group.shape[0]
+        vectors = vectors_to_frames(x[..., : 3 * _VECTOR_BLOCKS].unflatten(-1, (_VECTOR_BLOCKS, 3)), self.group)  # (B, L, k, G, 3)
+        lifted = vectors.permute(0, 3, 1, 2, 4).flatten(-2)  # (B, G, L, 3k)
+        scalars = x[:, None, :, 3 * _VECTOR_BLOCKS :].expand(B, G, L, D - 3 * _VECTOR_BLOCKS)
         return torch.cat([lifted, scalars], dim=-1)
 
     def encode_obs(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
@@ -131,7 +137,5 @@ class EquiDiff(DiffusionPolicyBase):
         embedded = self.action_embed(self.lift(noisy_action)).reshape(B * G, L, -1)
         timestep = torch.as_tensor(timestep, device=noisy_action.device).expand(B).repeat_interleave(G)
         u = self.action_out(self.unet(embedded, timestep, cond)).view(B, G, L, ACTION_DIM)
-        vectors = u[..., : 3 * _VECTOR_BLOCKS].unflatten(-1, (_VECTOR_BLOCKS, 3))  # (B, G, L, k, 3)
-        vectors = torch.einsum("gij,bglkj->blki", self.group.to(u.dtype), vectors).flatten(-2) / G
-        scalars = u[..., 3 * _VECTOR_BLOCKS :].mean(1)
-        return torch.cat([vectors, scalars], dim=-1)
+        gripper, vectors = self.decoder(u.transpose(1, 2))  # (B, L, 1), (B, L, 3, 3)
+        return torch.cat([vectors.flatten(-2), gripper], dim=-1)
