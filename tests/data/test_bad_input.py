@@ -209,6 +209,8 @@ def test_valid_file_checks_clean_and_info(make_file, capsys):
     assert check(path) == []
     assert main(["data", "check", str(path)]) == 0
     assert "ok (3 demos" in capsys.readouterr().out
+    assert main(["data", "check", "--skip-images", str(path)]) == 0
+    capsys.readouterr()
     assert main(["data", "info", str(path), "--json"]) == 0
     info = json.loads(capsys.readouterr().out)
     assert info["n_demos"] == 3 and info["controller"] == "absolute" and info["action_source"] == "actions_10d"

@@ -93,13 +93,15 @@ def check(
     obs_keys: dict[str, str] | None = None,
     filter_key: str | None = None,
     action_format: str = "auto",
+    read_images: bool = True,
 ) -> list[str]:
     """Every problem the loader would stop at, one line each (empty list: the file is usable).
 
     Checks masks (empty, unknown demos), structure (groups, keys, dtypes, shapes, HWC uint8
     images, equal lengths, no zero-length demos), action kind (delta files are refused) and values
     (NaN/inf, unit quaternions, orthonormal rotation columns, readable chunks) of every demo (of
-    ``filter_key`` if given). Raises DatasetError when the file cannot be read as robomimic at all.
+    ``filter_key`` if given). ``read_images=False`` checks the image datasets' layout without
+    decompressing them. Raises DatasetError when the file cannot be read as robomimic at all.
     """
     path = str(path)
     obs_keys = dict(DEFAULT_OBS_KEYS if obs_keys is None else obs_keys)
@@ -116,7 +118,7 @@ def check(
         for name in names:
             if name in layout.bad_demos or layout.action_source is None:
                 continue
-            _, demo_problems = read_demo(f, layout, name, obs_keys)
+            _, demo_problems = read_demo(f, layout, name, obs_keys, with_images=read_images)
             problems.extend(demo_problems)
     return problems
 

@@ -24,6 +24,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     chk = sub.add_parser("check", help="validate everything the loader relies on")
     chk.add_argument("file")
     chk.add_argument("--filter-key", default=None, help="check only the demos of this robomimic mask")
+    chk.add_argument("--skip-images", action="store_true", help="check the image layout but do not decompress the images (faster)")
     chk.add_argument("--absolute", action="store_true", help="treat 7-D actions of a file without controller config as absolute")
     chk.add_argument("--obs-key", action="append", default=[], metavar="OURS=THEIRS", help="observation key mapping, e.g. image=agentview_image")
 
@@ -47,7 +48,7 @@ def run(args: argparse.Namespace) -> int:
         else:
             print(_format_info(info))
         return 0
-    problems = check(args.file, keys, args.filter_key, "absolute" if args.absolute else "auto")
+    problems = check(args.file, keys, args.filter_key, "absolute" if args.absolute else "auto", read_images=not args.skip_images)
     if problems:
         for line in problems:
             print(line, file=sys.stderr)
