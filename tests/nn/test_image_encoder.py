@@ -122,13 +122,14 @@ def test_45_degree_error_is_reported(generator):
     assert error_45 < 0.2
 
 
-def test_paper_size_output_shape():
+def test_output_sizes_and_paper_parameters():
+    """Paper-size forward shapes are checked in test_sphere.py (through the whole encoder)."""
     assert [C8ImageEncoder.output_size(s) for s in (76, 84, 224, 44)] == [7, 8, 26, 3]
-    encoder = C8ImageEncoder().eval()
-    assert sum(p.numel() for p in encoder.parameters()) > 1_000_000
+    assert sum(p.numel() for p in C8ImageEncoder().parameters()) == 4_536_992
+    tiny = C8ImageEncoder(TINY, out_channels=2)
     with torch.no_grad():
-        out = encoder(torch.rand(1, 3, 76, 76))
-    assert out.shape == (1, 1024, 7, 7)
+        for size in (84, 224):
+            assert tiny(torch.rand(1, 3, size, size)).shape[-1] == C8ImageEncoder.output_size(size)
 
 
 def test_filter_cache_in_eval_follows_the_weights(generator):

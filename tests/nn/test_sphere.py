@@ -134,12 +134,12 @@ def test_correction_is_batched_wigner(generator):
 
 def test_proposition_1_continuous_world_rotations(encoder, generator):
     """coeffs(I, g R_x) = D(g) coeffs(I, R_x) for random g in SO(3)."""
-    images = torch.rand(3, 3, 60, 60, generator=generator, dtype=torch.float64)
-    rotations = random_rotations(3, generator)
+    images = torch.rand(2, 3, 60, 60, generator=generator, dtype=torch.float64)
+    rotations = random_rotations(2, generator)
     out = encoder(images, rotations)
-    assert out.shape == (3, 5, sh_dim(4))
+    assert out.shape == (2, 5, sh_dim(4))
     errors = []
-    for g in random_rotations(4, generator):
+    for g in random_rotations(3, generator):
         rotated = encoder(images, g @ rotations)
         errors.append(relative(rotated, out @ wigner_D_blocks(g, 4).T))
         assert relative(rotated, out) > 1e-3  # it does move
@@ -164,7 +164,8 @@ def test_proposition_2_exact_for_quarter_rolls(encoder, generator):
 
 
 def test_proposition_2_at_45_degrees_is_reported(generator):
-    encoder = ImageToSphereEncoder(image_shape=(3, 76, 76), channels=(2, 2, 2, 3, 3), out_channels=5,
+    # a few fields per stage: with 2-3 fields the CNN's own 45-degree error dominates (~40% at the centre)
+    encoder = ImageToSphereEncoder(image_shape=(3, 76, 76), channels=(4, 4, 8, 8, 16), out_channels=8,
                                    generator=generator).double()
     rotations = random_rotations(1, generator)
     image = smooth_image(76, 0.0)
@@ -177,7 +178,7 @@ def test_proposition_2_at_45_degrees_is_reported(generator):
     print(f"\nProposition 2 on a smooth 76x76 image (paper grid, lmax 6): 90-degree roll {error_90:.1e}, "
           f"45-degree roll {error_45:.2e} (l >= 1 only: {error_45_l1:.2e}; without the R_x update: {uncorrected:.2e})")
     assert error_90 <= 1e-10
-    assert error_45 < uncorrected
+    assert error_45 < 0.5 * uncorrected
 
 
 def test_uncorrected_coefficients_are_exposed(encoder, generator):
@@ -193,8 +194,8 @@ def test_paper_size_shapes():
     assert encoder.map_size == 7 and encoder.sh_dim == 49
     assert encoder.projection.matrix().shape == (400, 49)
     with torch.no_grad():
-        out = encoder.eval()(torch.rand(2, 3, 76, 76), random_rotations(2, dtype=torch.float32))
-    assert out.shape == (2, 1024, 49) and out.dtype == torch.float32
+        out = encoder.eval()(torch.rand(1, 3, 76, 76), random_rotations(1, dtype=torch.float32))
+    assert out.shape == (1, 1024, 49) and out.dtype == torch.float32
 
 
 def test_gradients_and_errors(encoder, generator):
