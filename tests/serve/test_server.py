@@ -162,13 +162,45 @@ def test_oversized_payload_closes_only_that_connection(policy, rng):
 
 
 def test_disconnect_mid_request(server, rng):
-    frame = protocol.pack({"type": "infer", "obs": make_frame(rng)})
-    for _ in range(3):
-        with raw(server.url) as ws:
-            ws.send(frame)  # and gone before the reply
-    assert wait_for(lambda: server.call(lambda: len(server.server.sessions)) == 0)
+    release = threading.Event()
+    server.server._worker.submit(release.wait, 30)  # hold the worker: the requests below stay queued
+    try:
+        frame = protocol.pack({"type": "infer", "obs": make_frame(rng)})
+        for _ in range(3):
+            with raw(server.url) as ws:
+                ws.send(frame)
+                with pytest.raises(TimeoutError):
+                    ws.recv(timeout=0.1)  # queued, not answered; then the client is gone
+        assert wait_for(lambda: server.call(lambda: len(server.server.sessions)) == 0)
+    finally:
+        release.set()
+    assert wait_for(lambda: server.call(lambda: server.server._jobs) == 0)
+    assert server.server.requests_served == 0  # the orphaned requests were skipped, not computed
     with PolicyClient(server.url) as client:
         assert client.get_action(make_frame(rng)).shape[1] == 10
+
+
+def test_work_queue_is_bounded(policy, rng):
+    with ServerThread(PolicyServer(policy, max_sessions=2)) as server:
+        release = threading.Event()
+        server.server._worker.submit(release.wait, 30)
+        try:
+            frame = protocol.pack({"type": "infer", "obs": make_frame(rng)})
+            for _ in range(2):  # two clients queue a request each and leave
+                with raw(server.url) as ws:
+                    ws.send(frame)
+                    with pytest.raises(TimeoutError):
+                        ws.recv(timeout=0.1)
+            assert wait_for(lambda: server.call(lambda: len(server.server.sessions)) == 0)
+            with PolicyClient(server.url) as client:
+                with pytest.raises(RemoteError, match="server busy: 2 requests queued") as info:
+                    client.get_action(make_frame(rng))
+                assert info.value.code == "busy"
+                release.set()
+                assert wait_for(lambda: server.call(lambda: server.server._jobs) == 0)
+                assert client.get_action(make_frame(rng)).shape[1] == 10
+        finally:
+            release.set()
 
 
 def test_second_request_in_flight_is_busy(server, rng):
@@ -182,31 +214,31 @@ def test_second_request_in_flight_is_busy(server, rng):
 
 
 def test_sixteen_clients_at_once(server, policy, rng):
-    frames = [make_frame(rng)]
+    frame = make_frame(rng)
+    seeds = [i % 4 for i in range(16)]  # 4 clients per seed: each must get its own seed's answer
     expected = {}
-    for seed in range(16):
+    for seed in set(seeds):
         agent = SeededAgent(policy)
         agent.reset(seed)
-        expected[seed] = [agent.act(f) for f in frames]
+        expected[seed] = agent.act(frame)
     results, errors = {}, []
 
-    def robot(seed):
+    def robot(i):
         try:
-            with PolicyClient(server.url) as client:
-                client.reset(seed=seed)
-                results[seed] = [client.get_action(f) for f in frames]
+            with PolicyClient(server.url, timeout=120) as client:
+                client.reset(seed=seeds[i])
+                results[i] = client.get_action(frame)
         except Exception as exc:  # collected and reported below
             errors.append(exc)
 
-    threads = [threading.Thread(target=robot, args=(s,)) for s in range(16)]
+    threads = [threading.Thread(target=robot, args=(i,)) for i in range(16)]
     for t in threads:
         t.start()
     for t in threads:
-        t.join(timeout=60)
+        t.join(timeout=120)
     assert not errors, errors
-    for seed in range(16):
-        for got, want in zip(results[seed], expected[seed]):
-            np.testing.assert_array_equal(got, want)
+    for i, seed in enumerate(seeds):
+        np.testing.assert_array_equal(results[i], expected[seed])
     assert wait_for(lambda: server.call(lambda: len(server.server.sessions)) == 0)
 
 

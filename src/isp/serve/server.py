@@ -6,7 +6,8 @@
   a copy per session instead, so robots never share that state.
 * Inference runs on ONE worker thread, so the event loop keeps answering health and metadata
   while a chunk is computed; each session has at most one request in flight (a second one is
-  answered ``busy``), so the work queue holds at most ``max_sessions`` jobs.
+  answered ``busy``) and the work queue holds at most ``max_sessions`` jobs, those of clients
+  that disconnected included (they are skipped, not computed, when their turn comes).
 * Memory is bounded: at most ``max_sessions`` connections (more are refused with HTTP 503),
   messages over ``max_payload`` bytes close the connection (WebSocket code 1009), at most
   ``MAX_QUEUE`` unread messages per connection, sessions dropped on disconnect.
@@ -69,6 +70,7 @@ class Session:
     id: int
     agent: SeededAgent
     pending: asyncio.Task | None = None
+    closed: bool = False  # the client has gone: a job still queued for it is skipped
     requests: int = 0
     opened: float = field(default_factory=time.monotonic)
 
@@ -107,6 +109,7 @@ class PolicyServer:
         self.sessions: dict[int, Session | None] = {}  # None: being set up
         self._ids = itertools.count(1)
         self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="isp-infer")
+        self._jobs = 0  # observe/infer jobs submitted to the worker and not finished
         self._server: Server | None = None
         self._started = time.monotonic()
         self.requests_served = 0
@@ -176,7 +179,8 @@ class PolicyServer:
         except ConnectionClosed:
             pass
         finally:
-            del self.sessions[session.id]  # a job still on the worker finishes; its reply is dropped
+            session.closed = True
+            del self.sessions[session.id]
 
     async def _dispatch(self, ws: ServerConnection, session: Session, payload: bytes | str) -> None:
         request_id = None
@@ -200,8 +204,12 @@ class PolicyServer:
                 if session.pending is not None:
                     await self._send(ws, protocol.error_message(BUSY, "a request is already in flight on this session; wait for its reply", request_id))
                     return
+                if self._jobs >= self.max_sessions:  # jobs of clients that left still count until skipped
+                    await self._send(ws, protocol.error_message(BUSY, f"server busy: {self._jobs} requests queued; retry later", request_id))
+                    return
                 frame = protocol.decode_frame(message.get("obs"), FRAME_KEYS)
                 validate_frame(frame, self.camera, self.policy.config.image_shape)
+                self._jobs += 1
                 session.pending = asyncio.create_task(self._run(ws, session, kind, frame, request_id))
             else:
                 raise ProtocolError(f"unknown message type {kind!r} (known: health, metadata, reset, observe, infer)")
@@ -214,7 +222,9 @@ class PolicyServer:
     async def _run(self, ws: ServerConnection, session: Session, kind: str, frame: dict[str, np.ndarray], request_id: Any) -> None:
         submitted = time.perf_counter()
 
-        def job() -> tuple[np.ndarray | None, float, float]:
+        def job() -> tuple[np.ndarray | None, float, float] | None:
+            if session.closed:
+                return None  # nobody to answer
             start = time.perf_counter()
             camera_frame = dict(frame, image=self.camera(frame["image"]))
             if kind == "observe":
@@ -226,11 +236,14 @@ class PolicyServer:
 
         try:
             try:
-                action, queue_ms, inference_ms = await asyncio.get_running_loop().run_in_executor(self._worker, job)
+                result = await asyncio.get_running_loop().run_in_executor(self._worker, job)
             except Exception as exc:  # a failure inside the model: report it, keep serving
                 log.exception("session %d: %s failed", session.id, kind)
                 reply = protocol.error_message(INTERNAL, f"{kind} failed: {type(exc).__name__}: {exc}", request_id)
             else:
+                if result is None:
+                    return
+                action, queue_ms, inference_ms = result
                 session.requests += 1
                 if action is None:
                     reply = {"type": "observed", "id": request_id}
@@ -239,6 +252,7 @@ class PolicyServer:
                     reply = {"type": "action", "id": request_id, "action": action, "queue_ms": queue_ms, "inference_ms": inference_ms}
         finally:
             session.pending = None
+            self._jobs -= 1
         await self._send(ws, reply)
 
     @staticmethod
