@@ -222,3 +222,17 @@ def test_ema_matches_hand_computation():
     target.register_buffer("stat", torch.zeros(1))
     ema.copy_to(target)
     torch.testing.assert_close(target.weight, expected)
+
+
+def test_ema_of_a_policy_copies_the_normalizer(generator):
+    torch.manual_seed(0)
+    policy = ToyPolicy(ToyConfig())
+    ema = EMA(policy)
+    policy.set_normalizer(PositionNormalizer((0.1, 0.2, 0.9), 0.5))
+    ema.update(policy)
+    assert ema.module.normalizer == policy.normalizer
+    obs = make_obs(2, policy.config, generator)
+    policy.eval()
+    a = policy.predict_action(obs, generator=torch.Generator().manual_seed(0))
+    b = ema.module.predict_action(obs, generator=torch.Generator().manual_seed(0))
+    assert torch.equal(a, b)  # the first update copies the weights (decay 0)

@@ -6,7 +6,8 @@ After the n-th call of :meth:`EMA.update` (n = 1, 2, ...), with k = max(0, n - 1
             = clamp(1 - (1 + k / inv_gamma)^(-power), min_decay, max_decay)   otherwise
     theta_ema <- decay_n theta_ema + (1 - decay_n) theta
 
-for every floating-point parameter; buffers (normaliser, running statistics) are copied.
+for every floating-point parameter; persistent buffers (the normaliser) are copied, and
+non-persistent ones (constants built at construction) are left alone.
 This is the formula of diffusers' ``EMAModel`` with ``use_ema_warmup`` (power 0.75 and max
 decay 0.9999 as in Diffusion Policy). The averaged copy is made once, at construction.
 """
@@ -19,6 +20,16 @@ import torch
 from torch import nn
 
 STEP_KEY = "ema_step"
+
+
+def _persistent_buffers(module: nn.Module) -> list[torch.Tensor]:
+    """The buffers that go into ``module.state_dict()``, in a fixed order."""
+    return [
+        buffer
+        for sub in module.modules()
+        for name, buffer in sub._buffers.items()
+        if buffer is not None and name not in sub._non_persistent_buffers_set
+    ]
 
 
 class EMA:
@@ -41,7 +52,7 @@ class EMA:
         self.step = 0
         self.module = copy.deepcopy(model).eval().requires_grad_(False)
         self._params = [p for p in self.module.parameters() if p.dtype.is_floating_point]
-        self._buffers = list(self.module.buffers())
+        self._buffers = _persistent_buffers(self.module)
 
     def decay(self, step: int) -> float:
         """The decay used by the ``step``-th update (1-based)."""
@@ -60,7 +71,9 @@ class EMA:
         if len(params) != len(self._params):
             raise ValueError(f"EMA.update: model has {len(params)} parameters, the average has {len(self._params)}")
         torch._foreach_lerp_(self._params, [p.detach() for p in params], 1.0 - decay)
-        buffers = list(model.buffers())
+        buffers = _persistent_buffers(model)
+        if len(buffers) != len(self._buffers):
+            raise ValueError(f"EMA.update: model has {len(buffers)} persistent buffers, the average has {len(self._buffers)}")
         if buffers:
             torch._foreach_copy_(self._buffers, buffers)
         return decay
