@@ -9,6 +9,7 @@ memory-mapped cache with --cache), then times full batches after a warm-up.
 from __future__ import annotations
 
 import argparse
+import resource
 import tempfile
 import time
 from pathlib import Path
@@ -18,19 +19,34 @@ import numpy as np
 from isp.data import DataConfig, build_datasets, make_dataloader, write_robomimic_file
 
 
-def measure(loader, n_batches: int, warmup: int) -> float:
-    """Samples per second over ``n_batches`` batches (epochs restart as needed), after ``warmup`` batches."""
-    count, done, start = 0, 0, None
+def measure(loader, n_batches: int, warmup: int) -> tuple[float, float]:
+    """(samples per wall second over ``n_batches`` batches after ``warmup``, CPU microseconds per
+    sample summed over the main process and its workers for all batches).
+
+    The CPU figure does not depend on how busy the machine is: on C idle cores the loader can give
+    about C * 1e6 / cpu_us samples/s.
+    """
+    cpu0 = time.process_time() + _children_cpu()
+    count, done, start, total = 0, 0, None, 0
     while done < warmup + n_batches:
-        for batch in loader:
+        iterator = iter(loader)
+        for batch in iterator:
             if done == warmup:
                 start = time.perf_counter()
             if done >= warmup:
                 count += batch["action"].shape[0]
+            total += batch["action"].shape[0]
             done += 1
             if done == warmup + n_batches:
                 break
-    return count / (time.perf_counter() - start)
+        rate = count / (time.perf_counter() - start) if start is not None else 0.0
+        del iterator  # joins the workers, so that their CPU time is counted
+    return rate, (time.process_time() + _children_cpu() - cpu0) / total * 1e6
+
+
+def _children_cpu() -> float:
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
 
 
 def fetch_cpu_us(dataset, batch: int, n_batches: int) -> float:
@@ -72,12 +88,12 @@ def main() -> None:
             train, _, _ = build_datasets(DataConfig(path=path, cache_dir=cache_dir, **extra))
             decode = time.perf_counter() - t
             loader = make_dataloader(train, batch_size=args.batch, num_workers=args.workers, seed=0, drop_last=True)
-            rate = measure(loader, args.batches, args.warmup)
-            cpu = fetch_cpu_us(train, args.batch, 30)
+            rate, total_cpu = measure(loader, args.batches, args.warmup)
+            fetch_cpu = fetch_cpu_us(train, args.batch, 30)
             print(
-                f"{name:32s} {rate:8.0f} samples/s  (batch {args.batch}, {args.workers} workers, "
+                f"{name:30s} {rate:7.0f} samples/s  (batch {args.batch}, {args.workers} workers, "
                 f"{'memmap cache' if args.cache else 'in memory'}, {len(train)} samples, decode/open {decode:.1f} s); "
-                f"fetch {cpu:.0f} CPU-us/sample"
+                f"CPU-us/sample: loader {total_cpu:.0f}, fetch alone {fetch_cpu:.0f}"
             )
 
 
