@@ -309,3 +309,22 @@ def test_policy_state_is_per_session(rng):
         for i in range(3):
             np.testing.assert_allclose(a.get_action(frames["a"][i]), expected["a"][i], rtol=1e-6, atol=1e-6)
             np.testing.assert_allclose(b.get_action(frames["b"][i]), expected["b"][i], rtol=1e-6, atol=1e-6)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["isp_so3"])
+def test_serves_isp(name, rng):
+    """The paper's policy through the server answers as it does in-process (ACT: test above)."""
+    import isp
+    import torch
+
+    torch.manual_seed(0)
+    policy = isp.make_policy(name, preset="tiny").eval()
+    frame = make_frame(rng)
+    agent = SeededAgent(policy)
+    agent.reset(seed=5)
+    expected = agent.act(frame)
+    with ServerThread(PolicyServer(policy)) as server, PolicyClient(server.url, timeout=120) as client:
+        assert client.metadata["policy"] == name
+        client.reset(seed=5)
+        np.testing.assert_array_equal(client.get_action(frame), expected)
