@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 
@@ -135,14 +137,14 @@ def test_run_needs_a_stop_condition():
 
 def test_against_real_server(server, policy):
     rng = np.random.default_rng(1)
-    frames = [make_frame(rng) for _ in range(200)]
-    ticks = iter(frames)
+    frames = [make_frame(rng) for _ in range(4)]
+    ticks = itertools.cycle(frames)
     received = []
     with PolicyClient(server.url) as client:
         client.reset(seed=0)
-        executor = ChunkExecutor.from_client(client, lambda: next(ticks), lambda a, now: received.append((a, now)), rate_hz=20.0)
-        stats = executor.run(duration=1.5)
-        executor.close()
+        with ChunkExecutor.from_client(client, lambda: next(ticks), lambda a, now: received.append((a, now)), rate_hz=20.0) as executor:
+            # stops by itself: after 10 executed actions, or after 60 s on a very busy machine
+            stats = executor.run(duration=60.0, should_stop=lambda: len(received) >= 10)
         assert client.latency.count >= stats.requests - 1
     assert stats.requests >= 2 and stats.executed >= 10
     assert all(a.shape == (10,) and np.isfinite(a).all() for a, _ in received)

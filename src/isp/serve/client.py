@@ -73,7 +73,11 @@ class PolicyClient:
         self._rtt: list[float] = []
         self._inference: list[float] = []
         self._last_queue = float("nan")
-        self.metadata: dict[str, Any] = self._request({"type": "metadata"})["metadata"]
+        try:
+            self.metadata: dict[str, Any] = self._request({"type": "metadata"})["metadata"]
+        except BaseException:
+            self.close()
+            raise
 
     # ----- the API -------------------------------------------------------------------------
     def health(self) -> dict[str, Any]:

@@ -214,4 +214,11 @@ class ChunkExecutor:
         return self.stats
 
     def close(self) -> None:
+        """Wait for a request still in flight and stop the background thread."""
         self.requester.close()
+
+    def __enter__(self) -> "ChunkExecutor":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
