@@ -86,7 +86,7 @@ def write_report(run_dir: str | Path, status: str = "running", extra: dict[str, 
     lines = [f"# Training report: {config['policy']}" + (f" (preset {config['preset']})" if config.get("preset") else ""), ""]
     info = extra or {}
     rows = [
-        ("status", status),
+        ("status", status + (f" ({info['stopped']})" if info.get("stopped") else "")),
         ("dataset", f"`{data['path']}`" + (f", first {data['n_demos']} demos" if data.get("n_demos") else "")),
         ("policy parameters", f"{info['n_parameters']:,}" if "n_parameters" in info else None),
         ("training windows / validation windows", info.get("dataset_sizes")),

@@ -482,14 +482,21 @@ class Trainer:
                 now = time.perf_counter()
                 rate = (self.step - steps_at_log) * tc.batch_size / max(now - t_log, 1e-9)
                 lr = self.scheduler.get_last_lr()[0]
+                if tc.time_limit_min is not None:  # the bar's end (and ETA): the steps the time limit allows
+                    left_s = max(60 * tc.time_limit_min - self.elapsed(), 0.0)
+                    reachable = self.step + int(left_s * rate / tc.batch_size)
+                    self._bar.total = max(self.step, min(self.total_steps, reachable))
                 self._bar.set_postfix(loss=f"{mean:.4f}", lr=f"{lr:.2e}", samples_s=f"{rate:.1f}", epoch=epoch + 1, refresh=False)
                 if self.logger is not None:
                     self.logger.log("train", self.step, epoch, self.elapsed(), {"train/loss": mean, "lr": lr, "samples_per_s": rate})
                 running.zero_()
                 n_running, t_log, steps_at_log = 0, now, self.step
             stop = self.step >= self.total_steps
-            if tc.time_limit_min is not None:
-                stop = stop or dist_utils.broadcast_flag(self.elapsed() >= 60 * tc.time_limit_min, ctx, self.device)
+            if tc.time_limit_min is not None and not stop:
+                stop = dist_utils.broadcast_flag(self.elapsed() >= 60 * tc.time_limit_min, ctx, self.device)
+                if stop:
+                    self.report_info["stopped"] = f"time limit of {tc.time_limit_min:g} min reached at step {self.step}"
+                    self.say(f"[train] {self.report_info['stopped']}")
             if stop:
                 break
         self._epoch_loss = float(epoch_sum) / max(n_epoch, 1)

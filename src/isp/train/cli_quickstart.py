@@ -1,0 +1,99 @@
+"""``isp quickstart``: demos -> a tiny ISP policy trained on the CPU -> evaluation -> report.
+
+Nothing is downloaded: the scripted expert of the ``lift`` task writes 20 demonstrations
+(48x48 eye-in-hand images, the tiny preset's 44x44 crop keeps the paper's 76/84 ratio), a tiny
+ISP-SO(2) (``isp_so2``, preset ``tiny``: the full ISP network at small widths; ISP-SO(2) trains
+about 4x faster than ISP-SO(3) on a CPU) trains for a fixed time budget, and the EMA policy is
+evaluated on seeded episodes in 2 simulator workers. Each stage prints what it does and how long it
+took. On a 2-core machine it takes about 8-10 minutes (``--minutes`` sets the training budget).
+
+Layout: ``OUT/data/lift_<N>demos.hdf5`` and the run directory ``OUT/run`` (see ``isp train``).
+Re-running with the same ``--out`` reuses the demos and refuses to overwrite the run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+from isp.errors import ConfigError
+
+TASK = "lift"
+POLICY = "isp_so2"
+PRESET = "tiny"
+IMAGE_SIZE = 48
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--out", default="runs/quickstart", help="output directory (default runs/quickstart)")
+    parser.add_argument("--demos", type=int, default=20, help="scripted-expert demos to generate (default 20)")
+    parser.add_argument("--minutes", type=float, default=4.0, help="training time budget in minutes (default 4)")
+    parser.add_argument("--episodes", type=int, default=6, help="evaluation episodes (default 6)")
+    parser.add_argument("--workers", type=int, default=2, help="simulator worker processes (default 2)")
+    parser.add_argument("--device", default="cpu", help="torch device (default cpu)")
+
+
+def quickstart_overrides(minutes: float, episodes: int, workers: int) -> dict[str, str]:
+    """The tiny run: constant lr after a short warm-up (the step count depends on the machine),
+    evaluation only at the end, 8 DDIM steps per prediction."""
+    return {
+        "train.batch_size": "32",
+        "train.lr": "1e-3",
+        "train.lr_scheduler": "constant_with_warmup",
+        "train.lr_warmup_steps": "30",
+        "train.epochs": "1000",
+        "train.time_limit_min": str(minutes),
+        "train.num_workers": "0",
+        "train.checkpoint_every": "5",
+        "train.rollout_every": "1000",
+        "train.n_eval_episodes": str(episodes),
+        "train.eval_workers": str(workers),
+        "train.eval_videos": "2",
+        "train.eval_horizon": "120",
+        "train.log_every": "5",
+        "data.val_fraction": "0.1",
+        "policy.num_inference_steps": "8",
+    }
+
+
+def run(args: argparse.Namespace) -> int:
+    from isp.sim.generate import generate
+    from isp.train.config import build_run_config
+    from isp.train.rundir import check_new_run_dir
+    from isp.train.trainer import train
+
+    if args.demos < 2:
+        raise ConfigError(f"--demos must be >= 2 (one is held out for validation), got {args.demos}")
+    if not args.minutes > 0 or args.episodes < 1 or args.workers < 1:
+        raise ConfigError("--minutes must be positive, --episodes and --workers at least 1")
+    out = Path(args.out)
+    dataset = out / "data" / f"{TASK}_{args.demos}demos.hdf5"
+    run_dir = out / "run"
+    overrides = quickstart_overrides(args.minutes, args.episodes, args.workers)
+    overrides["train.device"] = args.device
+    config = build_run_config(POLICY, dataset, n_demos=args.demos, preset=PRESET, overrides=overrides)
+    check_new_run_dir(run_dir, config)  # refuse before spending minutes on demos
+    start = time.perf_counter()
+    timings: list[tuple[str, float]] = []
+
+    print(f"[quickstart 1/2] generating {args.demos} scripted-expert demos of {TASK!r} ({IMAGE_SIZE}x{IMAGE_SIZE} "
+          f"eye-in-hand images) in {args.workers} worker(s) -> {dataset}", flush=True)
+    t = time.perf_counter()
+    summary = generate(TASK, args.demos, dataset, workers=args.workers, image_size=IMAGE_SIZE)
+    timings.append(("demos", time.perf_counter() - t))
+    print(f"[quickstart 1/2] {summary.demos} demos ready in {timings[-1][1]:.0f} s", flush=True)
+
+    print(f"[quickstart 2/2] training {POLICY} (preset {PRESET}) for {args.minutes:g} min on {args.device}, then "
+          f"evaluating {args.episodes} episodes -> {run_dir}", flush=True)
+    t = time.perf_counter()
+    result = train(config, run_dir)
+    timings.append(("train + evaluation", time.perf_counter() - t))
+
+    total = time.perf_counter() - start
+    print("[quickstart] done in " + ", ".join(f"{name} {seconds:.0f} s" for name, seconds in timings) + f"; total {total / 60:.1f} min")
+    if result.best_success is not None:
+        print(f"[quickstart] success rate {100 * result.best_success:.0f}% after {result.step} steps")
+    print(f"[quickstart] report: {run_dir / 'report.md'}; checkpoint: {result.checkpoint}")
+    print(f"[quickstart] evaluate more episodes: isp eval --checkpoint {result.checkpoint} --episodes 50 --workers 2")
+    return 0
