@@ -328,3 +328,23 @@ def test_serves_isp(name, rng):
         assert client.metadata["policy"] == name
         client.reset(seed=5)
         np.testing.assert_array_equal(client.get_action(frame), expected)
+
+
+def test_server_runs_the_checkpoint_camera_pipeline(policy, tmp_path, rng):
+    """A GoPro-sized frame goes through the camera pipeline stored in the checkpoint, on the server."""
+    from isp.data.camera import CameraPipeline
+    from isp.serve.server import server_from_checkpoint
+
+    camera = CameraPipeline(crop=480, resize=84)
+    path = policy.save_pretrained(tmp_path / "ckpt", metadata={"camera": camera.to_dict()})
+    raw_frame = dict(make_frame(rng), image=rng.integers(0, 256, (720, 720, 3), dtype=np.uint8))
+    agent = SeededAgent(policy)
+    agent.reset(seed=11)
+    expected = agent.act(dict(raw_frame, image=camera(raw_frame["image"])))
+    with ServerThread(server_from_checkpoint(path)) as server, PolicyClient(server.url) as client:
+        assert client.metadata["image_preprocessing"]["camera"] == camera.to_dict()
+        assert client.metadata["observation"]["image"]["min_size"] == [480, 480]
+        client.reset(seed=11)
+        np.testing.assert_array_equal(client.get_action(raw_frame), expected)
+        with pytest.raises(RemoteError, match="400x400 is smaller than the camera crop 480x480"):
+            client.get_action(dict(raw_frame, image=raw_frame["image"][:400, :400]))
