@@ -56,7 +56,7 @@ def test_basis_is_rotated_by_rot90_and_normalised():
         assert torch.allclose(basis[0].flatten(1).norm(dim=1), torch.ones(basis.shape[1], dtype=torch.float64))
         # linearly independent on the pixel grid
         assert torch.linalg.matrix_rank(basis[0].flatten(1)) == basis.shape[1]
-    assert [steerable_basis(k).shape[1] for k in (1, 3, 5)] == [1, 6, 15]
+    assert [steerable_basis(k).shape[1] for k in (1, 3, 5)] == [1, 6, 11]
 
 
 @pytest.mark.parametrize(
@@ -125,7 +125,7 @@ def test_45_degree_error_is_reported(generator):
 def test_output_sizes_and_paper_parameters():
     """Paper-size forward shapes are checked in test_sphere.py (through the whole encoder)."""
     assert [C8ImageEncoder.output_size(s) for s in (76, 84, 224, 44)] == [7, 8, 26, 3]
-    assert sum(p.numel() for p in C8ImageEncoder().parameters()) == 4_536_992
+    assert sum(p.numel() for p in C8ImageEncoder().parameters()) == 4_536_800
     tiny = C8ImageEncoder(TINY, out_channels=2)
     with torch.no_grad():
         for size in (84, 224):

@@ -8,8 +8,9 @@ pixels rotate and the 8 channels shift cyclically by one. So ``torch.rot90(image
 gives ``torch.rot90(features, k)`` with every field's channels rolled by ``2k``.
 
 Kernels. A base kernel ``psi`` is a learned combination of a fixed steerable basis: Gaussian rings
-of radius rho = 0, 1, ..., (k-1)/2 (width 0.6 pixel) times circular harmonics cos/sin(m theta) with
-m <= min(2 rho, 4) (band-limited against aliasing). The rotated copies ``psi(r^-j y)`` are the same
+of radius rho = 0, 1, ..., (k-1)/2 (width 0.6 pixel) times circular harmonics cos/sin(m theta),
+band-limited against aliasing: m = 0 at the centre, m <= 2 on the outer ring and m <= 2 rho -
+(rho + 1) mod 2 on inner rings (the cut-off escnn uses by default; 6 functions for 3x3, 11 for 5x5). The rotated copies ``psi(r^-j y)`` are the same
 continuous basis functions sampled at rotated pixel offsets, computed once for 0 and 45 degrees;
 the other six are ``torch.rot90`` of those two, so 90-degree rotations are exact permutations of
 pixels and the network commutes with ``torch.rot90`` up to floating-point summation order.
@@ -47,6 +48,11 @@ GROUP_ORDER = 8
 _RING_WIDTH = 0.6
 
 
+def _max_frequency(rho: int, outer: int) -> int:
+    """Highest circular harmonic on ring ``rho``: 0 at the centre, 2 on the outer ring, else 2 rho - (rho + 1) % 2."""
+    return 0 if rho == 0 else min(2 * rho, 2 if rho == outer else 2 * rho - (rho + 1) % 2)
+
+
 def steerable_basis(kernel_size: int, dtype: torch.dtype = torch.float64) -> torch.Tensor:
     """Band-limited steerable basis rotated by the 8 elements of C8: ``(8, n_basis, k, k)``.
 
@@ -70,7 +76,7 @@ def steerable_basis(kernel_size: int, dtype: torch.dtype = torch.float64) -> tor
         for rho in range(half + 1):
             ring = torch.exp(-((radius - rho) ** 2) / (2 * _RING_WIDTH**2))
             functions.append(ring)
-            for m in range(1, min(2 * rho, 4) + 1):
+            for m in range(1, _max_frequency(rho, half) + 1):
                 off_centre = (radius > 1e-9).to(torch.float64)  # angular functions vanish at y = 0
                 functions.append(ring * torch.cos(m * theta) * off_centre)
                 functions.append(ring * torch.sin(m * theta) * off_centre)
