@@ -122,3 +122,15 @@ def test_constants_survive_dtype_round_trip(grid_I60):
 def test_bad_input_shape():
     with pytest.raises(ValueError, match=r"\(\.\.\., 5, 49\)"):
         S2Conv(5, 4, LMAX)(torch.randn(2, 4, 49))
+
+
+def test_kernel_is_cached_in_eval_and_follows_the_weights():
+    conv = SO3Conv(2, 3, 2).eval()
+    x = torch.randn(1, 2, 35)
+    with torch.no_grad():
+        first = conv(x)
+        assert conv.kernel() is conv.kernel()
+        conv.weight.mul_(2.0)
+        assert torch.allclose(conv(x), 2 * first, atol=1e-5)
+    conv.train()
+    assert conv.kernel() is not conv.kernel()

@@ -140,7 +140,33 @@ def _grid_fit(grid_bytes: bytes, lmax: int) -> torch.Tensor:
     return torch.linalg.solve(Wt @ Wt.T, Wt).T.contiguous()
 
 
-class S2Conv(ExactConstants):
+class _KernelConv(ExactConstants):
+    """Shared part of the two convolutions: ``kernel()`` from ``weight`` and a fixed basis, cached
+    in eval mode under ``torch.no_grad()`` (keyed on the weight's version, dtype and device), so
+    repeated denoising steps do not rebuild it."""
+
+    weight: nn.Parameter
+
+    def build_kernel(self) -> torch.Tensor:
+        raise NotImplementedError
+
+    def kernel(self) -> torch.Tensor:
+        if self.training or torch.is_grad_enabled():
+            self._kernel_cache = None
+            return self.build_kernel()
+        key = (self.weight._version, self.weight.data_ptr(), self.weight.dtype, self.weight.device)
+        cache = getattr(self, "_kernel_cache", None)
+        if cache is None or cache[0] != key:
+            cache = (key, self.build_kernel())
+            self._kernel_cache = cache
+        return cache[1]
+
+    def _apply(self, fn, recurse=True):  # type: ignore[override]
+        self._kernel_cache = None
+        return super()._apply(fn, recurse)
+
+
+class S2Conv(_KernelConv):
     """Sphere (..., C_in, (lmax+1)^2) -> SO(3) (..., C_out, so3_dim(lmax)).
 
     ``F^l[o]_{mn} = sum_i c^l[i]_m psi^l[i, o]_n / sqrt(2l+1)``, ``psi[i, o] = sum_p v[i, o, p] Y(x_p) / sqrt(P C_in)``.
@@ -154,7 +180,7 @@ class S2Conv(ExactConstants):
         self.register_constant("Y", spherical_harmonics(points.to(torch.float64), lmax))  # (P, sh)
         self._norm = 1.0 / math.sqrt(len(points) * in_channels)
 
-    def kernel(self) -> torch.Tensor:
+    def build_kernel(self) -> torch.Tensor:
         """(C_in, C_out, (lmax+1)^2) harmonic coefficients of the learned kernels."""
         return torch.einsum("pk,iop->iok", self.Y, self.weight) * self._norm
 
@@ -172,7 +198,7 @@ class S2Conv(ExactConstants):
         return f"{self.in_channels}, {self.out_channels}, lmax={self.lmax}, kernel_points={self.weight.shape[-1]}"
 
 
-class SO3Conv(ExactConstants):
+class SO3Conv(_KernelConv):
     """SO(3) (..., C_in, so3_dim(lmax)) -> SO(3) (..., C_out, so3_dim(lmax)).
 
     ``F_out^l[o] = sum_i F^l[i] psi^l[i, o]^T``, ``psi^l[i, o] = sum_p v[i, o, p] D^l(g_p) / sqrt(P C_in)``
@@ -188,7 +214,7 @@ class SO3Conv(ExactConstants):
         self._slices = so3_block_slices(lmax)
         self._norm = 1.0 / math.sqrt(len(D) * in_channels)
 
-    def kernel(self) -> torch.Tensor:
+    def build_kernel(self) -> torch.Tensor:
         """(C_in, C_out, so3_dim) flat blocks psi^l (each (2l+1, 2l+1) row-major)."""
         return torch.einsum("pk,iop->iok", self.D, self.weight) * self._norm
 

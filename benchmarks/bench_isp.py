@@ -1,0 +1,131 @@
+"""Benchmark ISP-SO(3) / ISP-SO(2): parameter counts and CPU/GPU timings (prints a table).
+
+For each variant and size: parameters (total, U-Net, encoder), policy construction, the
+observation encoder (``encode_obs``, batch 1), one denoiser step (``denoise_with_cond``, batch 1),
+``predict_action`` at batch 1 with DDIM 16 and DDPM 100 steps, and one training step (loss,
+backward, AdamW step) at batch 8 and 64. Times are the best of ``--repeats`` runs after one
+warm-up run. ``--quick`` skips DDPM 100 and the batch-64 training step at the default size
+(minutes each on a 2-core CPU) and runs one repeat.
+
+    .venv/bin/python benchmarks/bench_isp.py                         # everything
+    .venv/bin/python benchmarks/bench_isp.py --quick --variants isp_so3 --sizes default
+    .venv/bin/python benchmarks/bench_isp.py --device cuda
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from typing import Callable
+
+import torch
+
+import isp
+from isp.geometry.rotations import matrix_to_quat, random_rotations
+
+
+def best_time(fn: Callable[[], object], repeats: int, sync: Callable[[], None]) -> float:
+    fn()
+    sync()
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        sync()
+        times.append(time.perf_counter() - start)
+    return min(times)
+
+
+def make_batch(policy, B: int, device: torch.device, generator: torch.Generator) -> dict:
+    c = policy.config
+    T = c.n_obs_steps
+    C, H, W = c.image_shape
+    obs = {
+        "image": torch.randint(0, 256, (B, T, C, H + 8, W + 8), generator=generator, dtype=torch.uint8),
+        "eef_pos": torch.tensor(c.workspace_center) + 0.1 * torch.randn(B, T, 3, generator=generator),
+        "eef_quat": matrix_to_quat(random_rotations(B * T, generator).float()).reshape(B, T, 4),
+        "gripper_qpos": 0.04 * torch.rand(B, T, 2, generator=generator),
+    }
+    action = torch.randn(B, c.horizon, 10, generator=generator)
+    action[..., :3] = action[..., :3] * 0.1 + torch.tensor(c.workspace_center)
+    return {"obs": {k: v.to(device) for k, v in obs.items()}, "action": action.to(device)}
+
+
+def count(module: torch.nn.Module) -> int:
+    return sum(p.numel() for p in module.parameters())
+
+
+def run(variant: str, size: str, args: argparse.Namespace) -> None:
+    device = torch.device(args.device)
+    sync = torch.cuda.synchronize if device.type == "cuda" else (lambda: None)
+    preset = None if size == "default" else size
+    heavy = size == "default"
+    repeats = 1 if args.quick else args.repeats
+    generator = torch.Generator().manual_seed(0)
+
+    torch.manual_seed(0)
+    start = time.perf_counter()
+    policy = isp.make_policy(variant, preset).to(device)
+    build = time.perf_counter() - start
+    unet = count(policy.unet)
+    total = count(policy)
+    print(f"\n{variant} [{size}] |H| = {len(policy.symmetry_group())}, |S| = {policy.n_elements}, "
+          f"n_obs_steps = {policy.config.n_obs_steps}, device = {device}, threads = {torch.get_num_threads()}")
+    print(f"  parameters: total {total / 1e6:.2f} M, U-Net {unet / 1e6:.2f} M, encoder + embeddings {(total - unet) / 1e6:.2f} M")
+    print(f"  construction: {build:.2f} s")
+
+    policy.eval()
+    batch1 = make_batch(policy, 1, device, generator)
+    with torch.no_grad():
+        obs = policy.normalize_obs(batch1["obs"])
+        t_enc = best_time(lambda: policy.encode_obs(obs), repeats, sync)
+        cond = policy.encode_obs(obs)
+        noisy = torch.randn(1, policy.config.horizon, 10, device=device)
+        k = torch.tensor([50], device=device)
+        t_step = best_time(lambda: policy.denoise_with_cond(cond, noisy, k), repeats, sync)
+    print(f"  encoder (encode_obs, batch 1): {t_enc * 1e3:.1f} ms")
+    print(f"  one denoiser step (batch 1): {t_step * 1e3:.1f} ms")
+    for sampler, steps in (("ddim", 16), ("ddpm", 100)):
+        if sampler == "ddpm" and heavy and args.quick:
+            print(f"  predict_action {sampler.upper()} {steps} (batch 1): skipped (--quick); about {steps} x one step")
+            continue
+        policy.set_sampler(sampler, steps)
+        t = best_time(lambda: policy.predict_action(batch1["obs"]), repeats, sync)
+        print(f"  predict_action {sampler.upper()} {steps} (batch 1): {t:.3f} s")
+    policy.set_sampler("ddim", 16)
+
+    policy.train()
+    optimizer = torch.optim.AdamW(policy.parameters(), lr=1e-4, betas=(0.95, 0.999), weight_decay=1e-6)
+    for B in (8, 64):
+        if B == 64 and heavy and args.quick:
+            print(f"  training step (batch {B}): skipped (--quick)")
+            continue
+        batch = make_batch(policy, B, device, generator)
+
+        def step() -> None:
+            optimizer.zero_grad(set_to_none=True)
+            policy.compute_loss(batch).backward()
+            optimizer.step()
+
+        t = best_time(step, 1 if B == 64 and heavy else repeats, sync)
+        print(f"  training step (batch {B}): {t:.2f} s")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--variants", nargs="+", default=["isp_so3", "isp_so2"], choices=["isp_so3", "isp_so2"])
+    parser.add_argument("--sizes", nargs="+", default=["default", "tiny"], choices=["default", "tiny"])
+    parser.add_argument("--device", default="cpu")
+    parser.add_argument("--repeats", type=int, default=2)
+    parser.add_argument("--threads", type=int, default=None, help="torch.set_num_threads (default: torch's choice)")
+    parser.add_argument("--quick", action="store_true", help="skip DDPM 100 and batch 64 at the default size; 1 repeat")
+    args = parser.parse_args()
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    for variant in args.variants:
+        for size in args.sizes:
+            run(variant, size, args)
+
+
+if __name__ == "__main__":
+    main()
