@@ -15,7 +15,12 @@ frame is ``(a, b) = (p_y, -p_x)``.
 
 Rolls. ``torch.rot90(image, k, dims=(-2, -1))`` (counter-clockwise as displayed) rotates the image
 content by ``g = Rz(-k * 90 deg)`` about the optical axis, i.e. the camera rolled by ``Rz(+k * 90
-deg)``: Proposition 2 pairs it with ``R_x -> R_x g^-1 = R_x Rz(k * 90 deg)``.
+deg)``: Proposition 2 pairs it with ``R_x -> R_x g^-1 = R_x Rz(k * 90 deg)`` (checked against a
+MuJoCo render of a camera with robosuite's mounting, rolled by Rz(+90 deg) in the hand frame).
+Rolls by 45 degrees are only approximate: besides the pixel grid of the CNN, the hemisphere grid
+has 4-fold symmetry only (its first rings hold 4, 8, 12 points, which alias harmonics up to lmax),
+and the feature map is coarse (7x7), so the projection and transform alone are not 45-degree
+equivariant even for smooth features.
 
 Pipeline of :class:`ImageToSphereEncoder` (N = B * T images):
 
