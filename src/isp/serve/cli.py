@@ -17,12 +17,12 @@ TOKEN_ENV = "ISP_SERVE_TOKEN"
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--checkpoint", required=True, help="checkpoint directory written by save_pretrained")
-    parser.add_argument("--host", default="127.0.0.1", help="address to bind (default loopback; others need --token)")
-    parser.add_argument("--port", type=int, default=8765, help="TCP port (0: any free port, printed at start-up)")
-    parser.add_argument("--device", default="cpu", help="torch device for inference: cpu, cuda, cuda:1, ...")
+    parser.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1; any other address needs --token)")
+    parser.add_argument("--port", type=int, default=8765, help="TCP port (default 8765; 0: any free port, printed at start-up)")
+    parser.add_argument("--device", default="cpu", help="torch device for inference: cpu (default), cuda, cuda:1, ...")
     parser.add_argument("--token", default=None, help=f"shared secret clients must send (default: ${TOKEN_ENV})")
-    parser.add_argument("--max-payload", type=int, default=DEFAULT_MAX_PAYLOAD, help="largest accepted message in bytes")
-    parser.add_argument("--max-sessions", type=int, default=DEFAULT_MAX_SESSIONS, help="most robot connections at once")
+    parser.add_argument("--max-payload", type=int, default=DEFAULT_MAX_PAYLOAD, help=f"largest accepted message in bytes (default {DEFAULT_MAX_PAYLOAD})")
+    parser.add_argument("--max-sessions", type=int, default=DEFAULT_MAX_SESSIONS, help=f"most robot connections at once (default {DEFAULT_MAX_SESSIONS})")
     parser.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")
 
 
