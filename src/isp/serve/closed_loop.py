@@ -67,6 +67,9 @@ class _Recording:
     def reset(self) -> None:
         self.agent.reset()
 
+    def observe(self, frame: dict[str, np.ndarray]) -> None:
+        self.agent.observe(frame)
+
     def act(self, frame: dict[str, np.ndarray]) -> np.ndarray:
         chunk = np.ascontiguousarray(self.agent.act(frame), dtype=np.float32)
         self.digests[self.seed].append(hashlib.sha256(chunk.tobytes()).hexdigest()[:16])

@@ -27,6 +27,10 @@ class RemoteAgent:
     def reset(self, seed: int | None = None) -> None:
         self.client.reset(self.episode_seed if seed is None else seed)
 
+    def observe(self, frame: dict[str, np.ndarray]) -> None:
+        """Append a frame to the session's history without inference (e.g. the steps inside a chunk)."""
+        self.client.observe(frame)
+
     def act(self, frame: dict[str, np.ndarray]) -> np.ndarray:
         return self.client.get_action(frame)
 
