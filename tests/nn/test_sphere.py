@@ -211,3 +211,57 @@ def test_gradients_and_errors(encoder, generator):
         encoder(images, random_rotations(3))
     with pytest.raises(ValueError, match="image_shape"):
         ImageToSphereEncoder(image_shape=(3, 60, 64))
+
+
+def _eye_in_hand_quat() -> str:
+    """The ``eye_in_hand`` camera's quaternion (w x y z) in the Panda hand body, from robosuite's assets."""
+    import importlib.util
+    import pathlib
+    import xml.etree.ElementTree as ET
+
+    spec = importlib.util.find_spec("robosuite")  # the assets only: importing robosuite is slow
+    if spec is None or spec.origin is None:
+        pytest.skip("robosuite is not installed")
+    xml = pathlib.Path(spec.origin).parent / "models/assets/robots/panda/robot.xml"
+    camera = next(c for c in ET.parse(xml).iter("camera") if c.get("name") == "eye_in_hand")
+    return camera.get("quat")
+
+
+def test_image_axes_and_roll_sense_match_a_render_with_robosuite_mounting():
+    """Hand +x shows above the image centre, hand +y to its right, and rolling the camera by Rz(+90 deg)
+    in the hand frame gives torch.rot90(image, 1): the conventions of the module docstring."""
+    mujoco = pytest.importorskip("mujoco")
+    mount = torch.tensor([float(v) for v in _eye_in_hand_quat().split()], dtype=torch.float64)
+    half = math.sqrt(0.5)
+    w1, x1, y1, z1 = half, 0.0, 0.0, half  # Rz(+90 deg), then the mounting
+    w2, x2, y2, z2 = mount.tolist()
+    rolled = (w1 * w2 - z1 * z2, w1 * x2 - z1 * y2, w1 * y2 + z1 * x2, w1 * z2 + z1 * w2)
+
+    def render(quat) -> torch.Tensor:
+        scene = f"""<mujoco><visual><global offwidth="48" offheight="48"/></visual><worldbody>
+          <light pos="0 0 -1" dir="0 0 1"/>
+          <body name="hand"><camera name="eye" quat="{' '.join(map(str, quat))}" fovy="75"/></body>
+          <geom type="sphere" size="0.08" pos="0.3 0 1" rgba="1 0 0 1"/>
+          <geom type="sphere" size="0.08" pos="0 0.3 1" rgba="0 1 0 1"/>
+          <geom type="box" size="2 2 0.01" pos="0 0 1.5" rgba="0.2 0.2 0.8 1"/></worldbody></mujoco>"""
+        model = mujoco.MjModel.from_xml_string(scene)
+        data = mujoco.MjData(model)
+        mujoco.mj_forward(model, data)
+        try:
+            renderer = mujoco.Renderer(model, 48, 48)
+        except Exception as exc:  # no OpenGL context on this machine
+            pytest.skip(f"MuJoCo cannot render here: {exc}")
+        renderer.update_scene(data, camera="eye")
+        return torch.from_numpy(renderer.render().copy()).double().permute(2, 0, 1)  # (3, H, W), row 0 on top
+
+    image = render(mount.tolist())
+    red = ((image[0] > 150) & (image[1] < 80)).nonzero().double().mean(0)  # (row, column)
+    green = ((image[1] > 150) & (image[0] < 80)).nonzero().double().mean(0)
+    centre = (48 - 1) / 2
+    # orthographic image points of the hand axes: +x -> (a, b) = (0, -1) (up), +y -> (1, 0) (right)
+    expected = orthographic_image_points(torch.eye(3, dtype=torch.float64)[:2])
+    assert expected.tolist() == [[0.0, -1.0], [1.0, 0.0]]
+    assert red[0] < centre - 5 and abs(red[1] - centre) < 1
+    assert green[1] > centre + 5 and abs(green[0] - centre) < 1
+    difference = (render(rolled) - torch.rot90(image, 1, (-2, -1))).abs().mean()
+    assert difference < 0.5, difference
