@@ -261,6 +261,8 @@ def test_token(policy, rng):
                 PolicyClient(server.url, token=token)
         with PolicyClient(server.url, token="s3cret") as client:
             assert client.get_action(make_frame(rng)).shape[1] == 10
+        with urllib.request.urlopen(f"http://127.0.0.1:{server.server.port}/health", timeout=5) as response:
+            assert json.loads(response.read()) == {"status": "ok"}  # nothing more without the token
 
 
 def test_token_required_beyond_loopback(policy):

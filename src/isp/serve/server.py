@@ -144,8 +144,9 @@ class PolicyServer:
 
     # ----- handshake -----------------------------------------------------------------------
     def _process_request(self, connection: ServerConnection, request: Request) -> Response | None:
-        if request.path.split("?")[0] == "/health":
-            return connection.respond(HTTPStatus.OK, json.dumps(self.health()) + "\n")
+        if request.path.split("?")[0] == "/health":  # unauthenticated: with a token, only the status
+            body = self.health() if self.token is None else {"status": "ok"}
+            return connection.respond(HTTPStatus.OK, json.dumps(body) + "\n")
         if self.token is not None:
             expected = f"Bearer {self.token}".encode()
             given = request.headers.get("Authorization", "").encode()
