@@ -83,6 +83,9 @@ def test_dataset_that_fails_the_checks(capsys, tmp_path):
     _one_line_error(capsys, ["train", "--policy", "tiny_diffusion", "--dataset", str(garbage), "--out", str(tmp_path / "r"), *FAST],
                     "not a readable HDF5 file")
     _one_line_error(capsys, ["train", "--policy", "tiny_diffusion", "--dataset", str(tmp_path / "missing.hdf5")], "no such file")
+    small = make_dataset(tmp_path / "small.hdf5", n_demos=3, image_size=12)
+    _one_line_error(capsys, ["train", "--policy", "tiny_diffusion", "--dataset", str(small), "--out", str(tmp_path / "r"), *FAST],
+                    "does not fit policy 'tiny_diffusion'", "got (1, 2, 3, 12, 12)")
     assert not (tmp_path / "r").exists()
 
 

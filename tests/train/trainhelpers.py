@@ -62,9 +62,9 @@ class TinyDiffusion(DiffusionPolicyBase):
         return self.net(x).view_as(noisy_action)
 
 
-def make_dataset(path: Path, n_demos: int = 6, length=(20, 26), seed: int = 0, **kwargs) -> Path:
+def make_dataset(path: Path, n_demos: int = 6, length=(20, 26), seed: int = 0, image_size: int = 24, **kwargs) -> Path:
     """A small synthetic robomimic file with 24x24 images (the tiny policy crops to 16x16)."""
-    return write_robomimic_file(path, n_demos=n_demos, length=length, image_size=24, seed=seed, **kwargs)
+    return write_robomimic_file(path, n_demos=n_demos, length=length, image_size=image_size, seed=seed, **kwargs)
 
 
 def cli_env() -> dict[str, str]:

@@ -70,7 +70,7 @@ def _plot_success(evals: list[dict[str, Any]], path: Path) -> bool:
     return True
 
 
-def _duration(seconds: float) -> str:
+def format_duration(seconds: float) -> str:
     return f"{seconds:.0f} s" if seconds < 120 else f"{seconds / 60:.1f} min"
 
 
@@ -94,7 +94,7 @@ def write_report(run_dir: str | Path, status: str = "running", extra: dict[str, 
         ("optimiser steps", str(epochs[-1]["step"]) if epochs else "0"),
         ("global batch", f"{train['batch_size']}" + (f" ({info['world_size']} processes)" if info.get("world_size", 1) > 1 else "")),
         ("device", info.get("device")),
-        ("wall time", _duration(info["wall_time_s"]) if "wall_time_s" in info else None),
+        ("wall time", format_duration(info["wall_time_s"]) if "wall_time_s" in info else None),
         ("seed", str(train["seed"])),
     ]
     lines += ["| | |", "|---|---|"] + [f"| {k} | {v} |" for k, v in rows if v is not None] + [""]

@@ -32,7 +32,7 @@ from isp.train import distributed as dist_utils
 from isp.train.checkpoints import LATEST, TopK, write_checkpoint
 from isp.train.config import RunConfig, resolve_epochs, resolve_rollout_every
 from isp.train.metrics import MetricsLogger, truncate_metrics
-from isp.train.report import write_report
+from isp.train.report import format_duration, write_report
 from isp.train.rundir import CHECKPOINTS, CONFIG_FILE, check_new_run_dir, latest_checkpoint, start_run_dir
 from isp.train.state import load_state, rng_state, set_rng_state
 
@@ -177,8 +177,19 @@ class Trainer:
         tc = self.train_cfg
         self.ema = EMA(self.policy, power=tc.ema_power, max_decay=tc.ema_max_decay) if tc.ema else None
         self.optimizer = torch.optim.AdamW(self.policy.parameters(), lr=tc.lr, betas=tuple(tc.betas), weight_decay=tc.weight_decay)
+        self._check_sample()
         self.n_parameters = count_parameters(self.policy)
         self.say(f"[train] policy {self.config.policy}: {self.n_parameters:,} parameters on {self.device}")
+
+    def _check_sample(self) -> None:
+        """The dataset's windows must fit the policy (e.g. images at least ``image_shape``): one line, before training."""
+        from torch.utils.data import default_collate
+
+        sample = default_collate([self.train_ds[0]])
+        try:
+            self.policy.check_obs(sample["obs"])
+        except ValueError as exc:
+            raise ConfigError(f"{self.config.data.path} does not fit policy {self.config.policy!r}: {exc}") from None
 
     def _build_schedule(self) -> None:
         from diffusers.optimization import get_scheduler
@@ -421,7 +432,9 @@ class Trainer:
         if ctx.enabled:
             module = nn.parallel.DistributedDataParallel(module, device_ids=[self.device.index] if self.device.type == "cuda" else None)
         self.say(
-            f"[train] {self.epochs} epochs x {self.steps_per_epoch} steps = {self.total_steps} steps "
+            f"[train] {self.epochs} epochs x {self.steps_per_epoch} steps"
+            + (f", capped at train.max_steps = {self.total_steps} steps " if self.total_steps < self.epochs * self.steps_per_epoch else f" = {self.total_steps} steps ")
+            + 
             f"(batch {tc.batch_size}, lr {tc.lr:g}, {tc.lr_scheduler} with {tc.lr_warmup_steps} warm-up steps); "
             + (f"evaluation on {self.eval_task!r} every {self.rollout_every} epochs ({tc.n_eval_episodes} episodes)" if self.rollout_every else "no rollouts")
         )
@@ -444,7 +457,7 @@ class Trainer:
         self._bar = None
         best = self.top_k.best
         if ctx.is_main:
-            self.say(f"[train] done: {self.step} steps in {self.elapsed() / 60:.1f} min; run directory {self.run_dir}")
+            self.say(f"[train] done: {self.step} steps in {format_duration(self.elapsed())}; run directory {self.run_dir}")
         return TrainResult(self.run_dir, self.step, self.epoch, best.success if best else self._last_success,
                            self.ckpt_root / LATEST, self.elapsed())
 
