@@ -136,3 +136,20 @@ def test_resume_from_corrupted_or_foreign_checkpoint(capsys, finished_run, tmp_p
     run = _copy_run(finished_run, tmp_path / "badjson")
     (run / "checkpoints/latest/training_state.json").write_text("{not json")
     _one_line_error(capsys, ["train", "--resume", str(run)], "corrupted training state")
+
+
+def test_eval_refusals(capsys, finished_run, tmp_path):
+    latest = finished_run / "checkpoints/latest"
+    _one_line_error(capsys, ["eval", "--checkpoint", str(finished_run), "--task", "nope"], "unknown task 'nope'")
+    _one_line_error(capsys, ["eval", "--checkpoint", str(latest), "--policy", "isp_so3", "--no-progress"],
+                    "holds a 'tiny_diffusion' policy, expected 'isp_so3'")
+    _one_line_error(capsys, ["eval", "--checkpoint", str(tmp_path / "nothing")], "neither a checkpoint")
+    _one_line_error(capsys, ["eval", "--checkpoint", str(latest), "--episodes", "0"], "--episodes must be >= 1")
+    import shutil
+
+    broken = tmp_path / "broken"
+    shutil.copytree(latest, broken)
+    weights = broken / "model.safetensors"
+    weights.write_bytes(weights.read_bytes()[:64])
+    _one_line_error(capsys, ["eval", "--checkpoint", str(broken), "--no-progress"], "corrupted weights file", str(weights))
+    assert not (tmp_path / "broken-eval-lift-seed100000-n50").exists()

@@ -448,7 +448,7 @@ class Trainer:
         while self.epoch < self.epochs and not stop:
             epoch = self.epoch
             stop = self._train_epoch(module, epoch)
-            partial = stop and self.step % self.steps_per_epoch != 0 and self.step < self.total_steps
+            partial = stop and self.step % self.steps_per_epoch != 0  # stopped inside the epoch
             if not partial:
                 self.epoch = epoch + 1
             final = stop or self.epoch >= self.epochs
