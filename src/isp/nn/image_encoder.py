@@ -9,13 +9,13 @@ gives ``torch.rot90(features, k)`` with every field's channels rolled by ``2k``.
 
 Kernels. A base kernel ``psi`` is a learned combination of a fixed steerable basis: Gaussian rings
 of radius rho = 0, 1, ..., (k-1)/2 (width 0.6 pixel) times circular harmonics cos/sin(m theta),
-band-limited against aliasing: m = 0 at the centre, m <= 2 on the outer ring and m <= 2 rho -
-(rho + 1) mod 2 on inner rings (the cut-off escnn uses by default; 6 functions for 3x3, 11 for 5x5). The rotated copies ``psi(r^-j y)`` are the same
-continuous basis functions sampled at rotated pixel offsets, computed once for 0 and 45 degrees;
-the other six are ``torch.rot90`` of those two, so 90-degree rotations are exact permutations of
-pixels and the network commutes with ``torch.rot90`` up to floating-point summation order.
-45-degree turns are only approximate (a pixel grid has no 45-degree symmetry). Group convolutions
-(cross-correlation, ``out(x) = sum_y K(y) f(x + y)``):
+band-limited against aliasing: m = 0 at the centre, m <= 2 on the outer ring and
+m <= 2 rho - (rho + 1) mod 2 on inner rings (escnn's default cut-off; 6 functions for 3x3, 11 for
+5x5). The rotated copies ``psi(r^-j y)`` are the same continuous functions sampled at rotated pixel
+offsets, computed once for 0 and 45 degrees; the other six are ``torch.rot90`` of those two, so
+90-degree rotations are exact permutations of pixels and the network commutes with ``torch.rot90``
+up to floating-point summation order. 45-degree turns are only approximate (a pixel grid has no
+45-degree symmetry). Group convolutions (cross-correlation, ``out(x) = sum_y K(y) f(x + y)``):
 
 * lifting, trivial -> regular:   ``K_i(y) = psi(r^-i y)``;
 * regular -> regular:            ``K_{i,j}(y) = psi_{j-i}(r^-i y)`` (8 base kernels per field pair);

@@ -182,7 +182,8 @@ class ImageToSphereEncoder(nn.Module):
     def sphere_signal(self, images: torch.Tensor) -> torch.Tensor:
         """(N, 3, S, S) -> (N, C, P) ReLU of the projected features, camera frame."""
         if images.ndim != 4 or tuple(images.shape[1:]) != self.image_shape or not images.is_floating_point():
-            raise ValueError(f"ImageToSphereEncoder: expected float images (N, {', '.join(map(str, self.image_shape))}), "
+            expected = ", ".join(map(str, self.image_shape))
+            raise ValueError(f"ImageToSphereEncoder: expected float images (N, {expected}), "
                              f"got {tuple(images.shape)} {images.dtype}")
         return F.relu(self.projection(self.cnn(images)))
 
