@@ -4,10 +4,11 @@
    same SeededAgent) on loopback, at 84x84 and 224x224 frames; and the camera pipeline's cost on a
    720x720 GoPro frame (crop 480, resize 224).
 2. Requests/s and latency with 1, 4 and 16 concurrent clients (one model, one inference worker).
-3. Optionally (``--episodes N``) the closed loop in simulation over the network against the
-   in-process evaluation runner on the same seeds (see ``isp.serve.closed_loop``).
+3. ``--parts closed_loop``: the closed loop in simulation over the network against the in-process
+   evaluation runner on the same seeds (see ``isp.serve.closed_loop``).
 
     .venv/bin/python benchmarks/bench_serve.py [--checkpoint DIR] [--inference-steps 2] [--repeats 30]
+    .venv/bin/python benchmarks/bench_serve.py --parts closed_loop --episodes 4 --horizon 80
 """
 
 from __future__ import annotations
@@ -139,39 +140,48 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--checkpoint", default=None, help="serve this checkpoint (default: a fresh tiny diffusion_policy)")
     parser.add_argument("--inference-steps", type=int, default=2, help="DDIM steps of the fresh tiny policy")
+    parser.add_argument("--parts", default="overhead,camera,throughput", help="comma-separated: overhead, camera, throughput, closed_loop")
     parser.add_argument("--repeats", type=int, default=30)
     parser.add_argument("--seconds", type=float, default=5.0, help="duration of each throughput run")
     parser.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's choice)")
-    parser.add_argument("--episodes", type=int, default=0, help="closed-loop episodes in simulation (0: skip)")
+    parser.add_argument("--episodes", type=int, default=4, help="closed-loop episodes (seeds 0..N-1)")
     parser.add_argument("--task", default="lift")
+    parser.add_argument("--horizon", type=int, default=None, help="closed-loop episode length limit (default: the task's)")
+    parser.add_argument("--image-size", type=int, default=84, help="closed-loop simulator image size")
     args = parser.parse_args()
+    parts = set(args.parts.split(","))
     if args.threads:
         torch.set_num_threads(args.threads)
     torch.manual_seed(0)
-    if args.checkpoint:
-        policy = isp.load_policy(args.checkpoint)
-    else:
-        policy = isp.make_policy("diffusion_policy", preset="tiny", num_inference_steps=args.inference_steps).eval()
-    print(f"policy {policy.name}, image_shape {policy.config.image_shape}, torch threads {torch.get_num_threads()}")
-    # Overhead: server on a thread of this process, so that it and the in-process reference share one
-    # OpenMP pool (two processes on two cores make each other's spinning threads the bottleneck).
-    with ServerThread(PolicyServer(policy)) as server:
-        print("round-trip overhead on loopback (server thread in this process, calls interleaved):")
-        for size in (84, 224):
-            overhead(policy, server.url, size, args.repeats)
-    camera_cost(args.repeats)
-    # Throughput: `isp serve` in its own process, as deployed, so the clients' GIL is not the server's.
-    with tempfile.TemporaryDirectory() as tmp, served(policy.save_pretrained(f"{tmp}/ckpt"), args.threads) as url:
-        print(f"throughput (84x84 frames; `isp serve` process at {url}: one model, one inference worker):")
-        for clients in (1, 4, 16):
-            throughput(url, clients, args.seconds)
-    if args.episodes:
-        from isp.serve.closed_loop import compare_closed_loop
+    with tempfile.TemporaryDirectory() as tmp:
+        if args.checkpoint:
+            checkpoint = args.checkpoint
+        else:
+            policy = isp.make_policy("diffusion_policy", preset="tiny", num_inference_steps=args.inference_steps).eval()
+            checkpoint = str(policy.save_pretrained(f"{tmp}/ckpt"))
+        policy = isp.load_policy(checkpoint)
+        print(f"policy {policy.name} from {checkpoint}, image_shape {policy.config.image_shape}, torch threads {torch.get_num_threads()}")
+        if "overhead" in parts:
+            # server on a thread of this process, so that it and the in-process reference share one
+            # OpenMP pool (two processes on two cores make each other's spinning threads the bottleneck)
+            with ServerThread(PolicyServer(policy)) as server:
+                print("round-trip overhead on loopback (server thread in this process, calls interleaved):")
+                for size in (84, 224):
+                    overhead(policy, server.url, size, args.repeats)
+        if "camera" in parts:
+            camera_cost(args.repeats)
+        if "throughput" in parts:
+            # `isp serve` in its own process, as deployed, so the clients' GIL is not the server's
+            with served(checkpoint, args.threads) as url:
+                print(f"throughput (84x84 frames; `isp serve` process at {url}: one model, one inference worker):")
+                for clients in (1, 4, 16):
+                    throughput(url, clients, args.seconds)
+        if "closed_loop" in parts:
+            from isp.serve.closed_loop import compare_closed_loop
 
-        with tempfile.TemporaryDirectory() as tmp:
-            path = policy.save_pretrained(f"{tmp}/ckpt")
-            result = compare_closed_loop(path, args.task, seeds=list(range(args.episodes)))
-        print(result.summary())
+            env_kwargs = {"image_size": args.image_size, **({"horizon": args.horizon} if args.horizon else {})}
+            result = compare_closed_loop(checkpoint, args.task, seeds=list(range(args.episodes)), env_kwargs=env_kwargs)
+            print(result.summary())
 
 
 if __name__ == "__main__":
