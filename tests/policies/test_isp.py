@@ -61,13 +61,15 @@ def test_whole_denoiser_is_exactly_H_equivariant(name, group):
 def test_encoder_runs_once_per_predict_action_and_actions_are_valid():
     policy = make("isp_so3").eval()
     policy.set_sampler("ddim", 3)
-    calls = []
+    calls, unet_batches = [], []
     policy.sphere_encoder.register_forward_hook(lambda *args: calls.append(1))
+    policy.unet.register_forward_hook(lambda module, inputs, output: unet_batches.append(inputs[0].shape[0]))
     obs = random_obs(policy.config, 2, torch.Generator().manual_seed(2), torch.float32)
     obs["image"] = (obs["image"] * 255).to(torch.uint8)
     action = policy.predict_action(obs, generator=torch.Generator().manual_seed(3))
     assert action.shape == (2, policy.config.n_action_steps, 10)
     assert len(calls) == 1
+    assert unet_batches == [2 * 60] * 3  # one U-Net call per step, all B |S| sequences at once
     c0, c1 = action[..., 3:6], action[..., 6:9]
     assert torch.allclose(c0.norm(dim=-1), torch.ones(2, 8), atol=1e-5)
     assert torch.allclose(c1.norm(dim=-1), torch.ones(2, 8), atol=1e-5)

@@ -149,8 +149,8 @@ class IspPolicy(DiffusionPolicyBase):
         self.n_elements = len(S)
         L = c.lmax
 
-        def act(lmax_in: int = L) -> SO3Activation:
-            return SO3Activation(lmax_in, L, grid, c.activation)
+        def act() -> SO3Activation:
+            return SO3Activation(L, L, grid, c.activation)
 
         # observation encoder
         self.sphere_encoder = ImageToSphereEncoder(
