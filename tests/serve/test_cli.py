@@ -79,3 +79,10 @@ def test_unusable_device(checkpoint, device, capsys):
         pytest.skip("this machine has a cuda:7")
     assert main(["serve", "--checkpoint", str(checkpoint), "--device", device]) == 2
     assert f"--device {device}" in capsys.readouterr().err.replace("'", "")
+
+
+def test_tls_flags_go_together(checkpoint, tmp_path, capsys):
+    assert main(["serve", "--checkpoint", str(checkpoint), "--tls-cert", str(tmp_path / "cert.pem")]) == 2
+    assert "--tls-cert and --tls-key go together" in capsys.readouterr().err
+    assert main(["serve", "--checkpoint", str(checkpoint), "--tls-cert", str(tmp_path / "c.pem"), "--tls-key", str(tmp_path / "k.pem")]) == 2
+    assert "c.pem: TLS certificate or key file not found" in capsys.readouterr().err

@@ -350,3 +350,38 @@ def test_server_runs_the_checkpoint_camera_pipeline(policy, tmp_path, rng):
         np.testing.assert_array_equal(client.get_action(raw_frame), expected)
         with pytest.raises(RemoteError, match="400x400 is smaller than the camera crop 480x480"):
             client.get_action(dict(raw_frame, image=raw_frame["image"][:400, :400]))
+
+
+@pytest.fixture(scope="module")
+def tls_files(tmp_path_factory):
+    import shutil
+    import subprocess
+
+    if shutil.which("openssl") is None:
+        pytest.skip("openssl is needed to make a test certificate")
+    d = tmp_path_factory.mktemp("tls")
+    subprocess.run(
+        ["openssl", "req", "-x509", "-newkey", "rsa:2048", "-nodes", "-days", "1", "-subj", "/CN=localhost",
+         "-addext", "subjectAltName=IP:127.0.0.1,DNS:localhost", "-keyout", str(d / "key.pem"), "-out", str(d / "cert.pem")],
+        check=True, capture_output=True,
+    )
+    return d / "cert.pem", d / "key.pem"
+
+
+def test_tls(policy, rng, tls_files, tmp_path):
+    from isp.serve.server import tls_context
+
+    cert, key = tls_files
+    with ServerThread(PolicyServer(policy, token="s3cret", ssl_context=tls_context(cert, key))) as server:
+        assert server.url.startswith("wss://127.0.0.1:")
+        with PolicyClient(server.url, token="s3cret", cafile=str(cert)) as client:
+            assert client.get_action(make_frame(rng)).shape[1] == 10
+        with pytest.raises(ServeConnectionError, match="CERTIFICATE_VERIFY_FAILED|certificate verify failed"):
+            PolicyClient(server.url, token="s3cret")  # an unknown self-signed certificate is refused
+        with pytest.raises(ServeConnectionError, match="cannot connect"):
+            PolicyClient(server.url.replace("wss://", "ws://"), token="s3cret", open_timeout=5)
+    (tmp_path / "bad.pem").write_text("not a certificate")
+    with pytest.raises(ConfigError, match="not a matching PEM certificate"):
+        tls_context(tmp_path / "bad.pem", key)
+    with pytest.raises(ConfigError, match="not found"):
+        tls_context(tmp_path / "missing.pem", key)

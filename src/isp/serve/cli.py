@@ -10,7 +10,7 @@ import signal
 import torch
 
 from isp.errors import ConfigError
-from isp.serve.server import DEFAULT_MAX_PAYLOAD, DEFAULT_MAX_SESSIONS, PolicyServer, server_from_checkpoint
+from isp.serve.server import DEFAULT_MAX_PAYLOAD, DEFAULT_MAX_SESSIONS, PolicyServer, is_loopback, server_from_checkpoint, tls_context
 
 TOKEN_ENV = "ISP_SERVE_TOKEN"
 
@@ -23,6 +23,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--token", default=None, help=f"shared secret clients must send (default: ${TOKEN_ENV})")
     parser.add_argument("--max-payload", type=int, default=DEFAULT_MAX_PAYLOAD, help=f"largest accepted message in bytes (default {DEFAULT_MAX_PAYLOAD})")
     parser.add_argument("--max-sessions", type=int, default=DEFAULT_MAX_SESSIONS, help=f"most robot connections at once (default {DEFAULT_MAX_SESSIONS})")
+    parser.add_argument("--tls-cert", default=None, help="PEM certificate: serve wss:// (needs --tls-key)")
+    parser.add_argument("--tls-key", default=None, help="PEM private key of --tls-cert")
     parser.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")
 
 
@@ -47,8 +49,12 @@ def build_server(args: argparse.Namespace) -> PolicyServer:
     device = check_device(str(args.device))
     if args.threads is not None:
         torch.set_num_threads(args.threads)
+    if bool(args.tls_cert) != bool(args.tls_key):
+        raise ConfigError("--tls-cert and --tls-key go together")
+    ssl_context = tls_context(args.tls_cert, args.tls_key) if args.tls_cert else None
     return server_from_checkpoint(
         args.checkpoint,
+        ssl_context=ssl_context,
         host=args.host,
         port=args.port,
         token=args.token or os.environ.get(TOKEN_ENV) or None,
@@ -67,8 +73,11 @@ async def _serve(server: PolicyServer, checkpoint: str) -> None:
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, stop.set)
-    host = server.host if ":" not in server.host else f"[{server.host}]"
-    print(f"isp serve: {server.policy.name} from {checkpoint} on ws://{host}:{port} (health: http://{host}:{port}/health)", flush=True)
+    url = server.url
+    health = url.replace("ws", "http", 1) + "/health"
+    print(f"isp serve: {server.policy.name} from {checkpoint} on {url} (health: {health})", flush=True)
+    if server.ssl_context is None and not is_loopback(server.host):
+        print("isp serve: warning: no TLS, the token travels in clear; use --tls-cert/--tls-key or an SSH tunnel", flush=True)
     try:
         await stop.wait()
     finally:

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import contextlib
 import itertools
+import ssl
 import threading
 import time
 from dataclasses import dataclass
@@ -48,7 +49,10 @@ class Latency:
 class PolicyClient:
     """Synchronous WebSocket client of ``isp serve``; safe to share between threads (one request at a time)."""
 
-    def __init__(self, url: str, token: str | None = None, timeout: float = 30.0, open_timeout: float = 10.0):
+    def __init__(
+        self, url: str, token: str | None = None, timeout: float = 30.0, open_timeout: float = 10.0, cafile: str | None = None
+    ):
+        """``url`` ws://host:port or wss://host:port; ``cafile`` trusts a (self-signed) server certificate."""
         self.url = url
         self.timeout = timeout
         headers = {"Authorization": f"Bearer {token}"} if token else None
@@ -62,11 +66,12 @@ class PolicyClient:
                 max_size=16 * 2**20,
                 open_timeout=open_timeout,
                 proxy=None,
+                **({"ssl": ssl.create_default_context(cafile=cafile)} if cafile else {}),
             ))
         except InvalidStatus as exc:
             body = exc.response.body.decode(errors="replace").strip()
             raise ServeConnectionError(f"{url}: server refused the connection: HTTP {exc.response.status_code}: {body}") from None
-        except (OSError, TimeoutError, InvalidHandshake, InvalidURI) as exc:
+        except (OSError, TimeoutError, InvalidHandshake, InvalidURI) as exc:  # ssl.SSLError is an OSError
             raise ServeConnectionError(f"{url}: cannot connect ({type(exc).__name__}: {exc})") from None
         self._lock = threading.Lock()
         self._ids = itertools.count(1)

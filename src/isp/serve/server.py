@@ -12,7 +12,9 @@
   messages over ``max_payload`` bytes close the connection (WebSocket code 1009), at most
   ``MAX_QUEUE`` unread messages per connection, sessions dropped on disconnect.
 * Loopback by default; binding any other address requires a token, checked (constant time)
-  against ``Authorization: Bearer <token>`` at the handshake. ``GET /health`` answers plain HTTP.
+  against ``Authorization: Bearer <token>`` at the handshake; with ``ssl_context`` (``isp serve
+  --tls-cert/--tls-key``) the connection is encrypted (``wss://``), so the token is not sent in
+  clear. ``GET /health`` answers plain HTTP(S).
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ import itertools
 import json
 import logging
 import os
+import ssl
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -90,6 +93,7 @@ class PolicyServer:
         max_sessions: int = DEFAULT_MAX_SESSIONS,
         device: str = "cpu",
         checkpoint_metadata: dict[str, Any] | None = None,
+        ssl_context: ssl.SSLContext | None = None,
     ):
         if not is_loopback(host) and not token:
             raise ConfigError(f"binding {host!r} reaches beyond loopback: a --token is required (or bind 127.0.0.1)")
@@ -101,6 +105,7 @@ class PolicyServer:
         self.policy = policy.to(self.device).eval()
         self.camera = camera or CameraPipeline()
         self.host, self.port, self.token = host, port, token
+        self.ssl_context = ssl_context
         self.max_payload, self.max_sessions = max_payload, max_sessions
         self.checkpoint_metadata = checkpoint_metadata or {}
         # A policy that overrides reset() keeps per-episode state (e.g. ACT's temporal ensembling):
@@ -122,6 +127,7 @@ class PolicyServer:
             self.host,
             self.port,
             process_request=self._process_request,
+            ssl=self.ssl_context,
             compression=None,  # images barely compress; deflate would cost milliseconds per frame
             max_size=self.max_payload,
             max_queue=MAX_QUEUE,
@@ -141,6 +147,11 @@ class PolicyServer:
         await self.start()
         assert self._server is not None
         await self._server.serve_forever()
+
+    @property
+    def url(self) -> str:
+        host = self.host if ":" not in self.host else f"[{self.host}]"
+        return f"{'wss' if self.ssl_context else 'ws'}://{host}:{self.port}"
 
     # ----- handshake -----------------------------------------------------------------------
     def _process_request(self, connection: ServerConnection, request: Request) -> Response | None:
@@ -328,6 +339,18 @@ def load_camera(checkpoint: str | os.PathLike, payload: dict[str, Any] | None = 
         raise ConfigError(f"{os.path.join(checkpoint, CONFIG_FILE)}: metadata.camera: {exc}") from None
 
 
+def tls_context(cert: str | os.PathLike, key: str | os.PathLike) -> ssl.SSLContext:
+    """Server-side TLS from a PEM certificate (chain) and its private key; ConfigError naming the file."""
+    context = ssl.SSLContext(ssl.PROTOCOL_TLS_SERVER)
+    try:
+        context.load_cert_chain(str(cert), str(key))
+    except FileNotFoundError as exc:
+        raise ConfigError(f"{exc.filename or cert}: TLS certificate or key file not found") from None
+    except ssl.SSLError as exc:
+        raise ConfigError(f"{cert} / {key}: not a matching PEM certificate and private key ({exc.reason or exc})") from None
+    return context
+
+
 def server_from_checkpoint(checkpoint: str | os.PathLike, device: str = "cpu", **kwargs: Any) -> PolicyServer:
     """Load a checkpoint (policy + camera pipeline) once and wrap it in a :class:`PolicyServer`."""
     payload = read_checkpoint(checkpoint)
@@ -347,8 +370,7 @@ class ServerThread:
 
     @property
     def url(self) -> str:
-        host = self.server.host if ":" not in self.server.host else f"[{self.server.host}]"
-        return f"ws://{host}:{self.server.port}"
+        return self.server.url
 
     def call(self, fn, *args):
         """Run ``fn(*args)`` on the server's loop and return its result (inspect state safely)."""
