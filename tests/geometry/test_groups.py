@@ -103,3 +103,11 @@ def test_gram_rank_check():
     assert gram_is_full_rank(W)
     W[:, 3] = W[:, 1] - 2 * W[:, 7]
     assert not gram_is_full_rank(W)
+
+
+@pytest.mark.parametrize("name,n,fingerprint", [("I60", 48, 231.6954143379407), ("C8", 360, 8704.622421594337)])
+def test_spread_offsets_are_pinned(name, n, fingerprint):
+    # the activation grid is rebuilt (not stored) when a checkpoint loads: it must never drift
+    offsets = spread_offsets(symmetry_group(name), n)
+    weights = torch.arange(9 * n, dtype=torch.float64).reshape(n, 3, 3)
+    assert abs((offsets * weights).sum().item() - fingerprint) < 1e-8

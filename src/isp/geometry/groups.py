@@ -23,7 +23,7 @@ import torch
 from scipy.spatial.transform import Rotation
 
 from isp.geometry.harmonics import flat_wigner, so3_dim
-from isp.geometry.rotations import random_rotations, rotation_about_z
+from isp.geometry.rotations import quat_to_matrix, rotation_about_z
 
 _MATCH_TOLERANCE = 1e-8
 
@@ -116,13 +116,16 @@ def spread_offsets(
 
     Left multiplication by H is an isometry of SO(3), so the points of one orbit are always
     separated by the smallest rotation angle of H; a new offset is the (seeded, Haar-random)
-    candidate whose distance to the nearest point of the orbits chosen so far is largest. The
+    candidate whose distance to the nearest point of the orbits chosen so far is largest.
+    Candidates come from numpy's ``RandomState(seed)`` (a stream that never changes). The
     first offset is the identity when ``include_identity`` (then the orbit set starts with H).
     """
     if n < 1:
         raise ValueError(f"spread_offsets: need n >= 1 offsets, got {n}")
-    generator = torch.Generator().manual_seed(seed)
-    candidates = random_rotations(n_candidates, generator)
+    # numpy's legacy RandomState stream is frozen by NumPy's compatibility policy, so the grid (a
+    # fixed constant that checkpoints do not store) is the same on every machine and version
+    quats = torch.from_numpy(np.random.RandomState(seed).standard_normal((n_candidates, 4)))
+    candidates = quat_to_matrix(quats)
     chosen = [torch.eye(3, dtype=torch.float64) if include_identity else candidates[0]]
     # closeness = trace(c^T p) = 1 + 2 cos(angle): larger is closer; keep each candidate's max.
     flat_c = candidates.flatten(-2)
