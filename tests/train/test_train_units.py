@@ -95,3 +95,20 @@ def test_top_k_keeps_the_best_and_deletes_the_displaced(tmp_path):
     assert (tmp_path / "best-epoch00001-success0.600" / "model.safetensors").read_bytes() == b"w"
     restored = TopK(tmp_path, 2, top.to_list())
     assert restored.entries == top.entries and restored.best.epoch == 1
+
+
+def test_checkpoint_agent_factory_is_picklable_and_builds_a_working_agent(tmp_path):
+    import pickle
+
+    from isp.policies.base import make_policy
+    from isp.train.evaluation import CheckpointAgentFactory
+
+    make_policy("tiny_diffusion").save_pretrained(tmp_path / "ckpt")
+    factory = pickle.loads(pickle.dumps(CheckpointAgentFactory(str(tmp_path / "ckpt"), threads=1)))
+    agent = factory()
+    agent.reset()
+    frame = {"image": np.zeros((24, 24, 3), np.uint8), "eef_pos": np.array([0.0, 0.0, 0.9]),
+             "eef_quat": np.array([1.0, 0.0, 0.0, 0.0]), "gripper_qpos": np.array([0.04, -0.04])}
+    assert agent.act(frame).shape == (4, 10)
+    with pytest.raises(CheckpointError, match="expected 'isp_so2'"):
+        CheckpointAgentFactory(str(tmp_path / "ckpt"), expected_policy="isp_so2")()
