@@ -104,7 +104,7 @@ def test_checkpoint_agent_factory_is_picklable_and_builds_a_working_agent(tmp_pa
     from isp.train.evaluation import CheckpointAgentFactory
 
     make_policy("tiny_diffusion").save_pretrained(tmp_path / "ckpt")
-    factory = pickle.loads(pickle.dumps(CheckpointAgentFactory(str(tmp_path / "ckpt"), threads=1)))
+    factory = pickle.loads(pickle.dumps(CheckpointAgentFactory(str(tmp_path / "ckpt"))))
     agent = factory()
     agent.reset()
     frame = {"image": np.zeros((24, 24, 3), np.uint8), "eef_pos": np.array([0.0, 0.0, 0.9]),
