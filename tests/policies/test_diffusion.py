@@ -236,3 +236,8 @@ def test_ema_of_a_policy_copies_the_normalizer(generator):
     a = policy.predict_action(obs, generator=torch.Generator().manual_seed(0))
     b = ema.module.predict_action(obs, generator=torch.Generator().manual_seed(0))
     assert torch.equal(a, b)  # the first update copies the weights (decay 0)
+
+
+def test_construction_keeps_the_config():
+    config = build_config(ToyConfig)
+    assert ToyPolicy(config).config == config  # num_inference_steps stays None (= 16 for DDIM)

@@ -145,7 +145,7 @@ class DiffusionPolicyBase(Policy):
         abar = make_scheduler(config, "ddpm").alphas_cumprod.to(torch.float64)
         self.register_buffer("sqrt_abar", abar.sqrt().float(), persistent=False)
         self.register_buffer("sqrt_one_minus_abar", (1 - abar).sqrt().float(), persistent=False)
-        self.set_sampler(config.sampler, config.inference_steps)
+        self.set_sampler(config.sampler, config.num_inference_steps)
 
     # ----- what a subclass provides ----------------------------------------------------------
     def encode_obs(self, obs: dict[str, torch.Tensor]) -> Any:
