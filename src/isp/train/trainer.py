@@ -279,8 +279,7 @@ class Trainer:
         import torch.distributed as dist
 
         gathered: list[Any] = [None] * self.ctx.world_size
-        payload = {k: v for k, v in mine.items() if k != "cuda"}
-        dist.all_gather_object(gathered, _rng_to_lists(payload))
+        dist.all_gather_object(gathered, _rng_to_lists(mine))
         return [_rng_from_lists(g) for g in gathered]
 
     def _training_state(self, rngs: list[dict[str, Any]], finished: bool) -> dict[str, Any]:
@@ -474,8 +473,6 @@ class Trainer:
         for batch in self.train_loader:
             batch = to_device(batch, self.device)
             loss = module(batch)
-            if not torch.isfinite(loss):
-                raise FloatingPointError(f"training loss is {loss.item()} at step {self.step} (epoch {epoch})")
             self.optimizer.zero_grad(set_to_none=True)
             loss.backward()
             if tc.grad_clip is not None:
@@ -491,7 +488,9 @@ class Trainer:
             n_epoch += 1
             self._bar.update(1)
             if self.step % tc.log_every == 0:
-                mean = float(running) / n_running
+                mean = float(running) / n_running  # the only host-device synchronisation of the loop
+                if not math.isfinite(mean):
+                    raise FloatingPointError(f"training loss became {mean} between steps {steps_at_log} and {self.step} (epoch {epoch + 1})")
                 now = time.perf_counter()
                 rate = (self.step - steps_at_log) * tc.batch_size / max(now - t_log, 1e-9)
                 lr = self.scheduler.get_last_lr()[0]
@@ -563,16 +562,22 @@ def make_eval_loader(dataset: Dataset, batch: int, num_workers: int, seed: int) 
 
 def _rng_to_lists(state: dict[str, Any]) -> dict[str, Any]:
     """RNG states with tensors/arrays as lists (for all_gather_object between processes)."""
-    return {
+    out = {
         "torch": state["torch"].tolist(),
         "numpy": {**state["numpy"], "keys": state["numpy"]["keys"].tolist()},
         "python": state["python"],
     }
+    if "cuda" in state:
+        out["cuda"] = [s.tolist() for s in state["cuda"]]
+    return out
 
 
 def _rng_from_lists(state: dict[str, Any]) -> dict[str, Any]:
-    return {
+    out = {
         "torch": torch.tensor(state["torch"], dtype=torch.uint8),
         "numpy": {**state["numpy"], "keys": torch.tensor(state["numpy"]["keys"], dtype=torch.int64)},
         "python": state["python"],
     }
+    if "cuda" in state:
+        out["cuda"] = [torch.tensor(s, dtype=torch.uint8) for s in state["cuda"]]
+    return out
