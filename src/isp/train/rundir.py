@@ -90,5 +90,5 @@ def resume_config(run_dir: Path, overrides: RunConfig | None = None) -> RunConfi
 def latest_checkpoint(run_dir: Path) -> Path:
     path = Path(run_dir) / CHECKPOINTS / LATEST
     if not path.is_dir():
-        raise CheckpointError(f"{run_dir}: no {CHECKPOINTS}/{LATEST}/ checkpoint to resume from (the run was stopped before its first checkpoint)")
+        raise CheckpointError(f"{run_dir}: no {CHECKPOINTS}/{LATEST}/ checkpoint to resume from (the run was stopped before its first checkpoint: delete {run_dir} to start it again)")
     return path
