@@ -19,6 +19,7 @@ import time
 from typing import Callable
 
 import torch
+from torch.utils.flop_counter import FlopCounterMode
 
 import isp
 from isp.geometry.rotations import matrix_to_quat, random_rotations
@@ -49,6 +50,13 @@ def make_batch(policy, B: int, device: torch.device, generator: torch.Generator)
     action = torch.randn(B, c.horizon, 10, generator=generator)
     action[..., :3] = action[..., :3] * 0.1 + torch.tensor(c.workspace_center)
     return {"obs": {k: v.to(device) for k, v in obs.items()}, "action": action.to(device)}
+
+
+def gflop(fn: Callable[[], object]) -> float:
+    """Floating-point operations of one call (matmuls and convolutions, as torch counts them), in G."""
+    with FlopCounterMode(display=False) as counter:
+        fn()
+    return counter.get_total_flops() / 1e9
 
 
 def count(module: torch.nn.Module) -> int:
@@ -83,8 +91,14 @@ def run(variant: str, size: str, args: argparse.Namespace) -> None:
         noisy = torch.randn(1, policy.config.horizon, 10, device=device)
         k = torch.tensor([50], device=device)
         t_step = best_time(lambda: policy.denoise_with_cond(cond, noisy, k), repeats, sync)
-    print(f"  encoder (encode_obs, batch 1): {t_enc * 1e3:.1f} ms")
-    print(f"  one denoiser step (batch 1): {t_step * 1e3:.1f} ms")
+        f_enc = gflop(lambda: policy.encode_obs(obs))
+        f_step = gflop(lambda: policy.denoise_with_cond(cond, noisy, k))
+        f_unet = gflop(lambda: policy.unet(
+            torch.randn(policy.n_elements, policy.config.horizon, policy.config.action_channels, device=device),
+            k.expand(policy.n_elements), cond.flatten(0, 1)))
+    print(f"  encoder (encode_obs, batch 1): {t_enc * 1e3:.1f} ms  [{f_enc:.2f} GFLOP, {f_enc / t_enc:.0f} GFLOP/s]")
+    print(f"  one denoiser step (batch 1): {t_step * 1e3:.1f} ms  [{f_step:.2f} GFLOP, of which U-Net {f_unet:.2f}; "
+          f"{f_step / t_step:.0f} GFLOP/s]")
     for sampler, steps in (("ddim", 16), ("ddpm", 100)):
         if sampler == "ddpm" and heavy and args.quick:
             print(f"  predict_action {sampler.upper()} {steps} (batch 1): skipped (--quick); about {steps} x one step")
@@ -108,7 +122,8 @@ def run(variant: str, size: str, args: argparse.Namespace) -> None:
             optimizer.step()
 
         t = best_time(step, 1 if B == 64 and heavy else repeats, sync)
-        print(f"  training step (batch {B}): {t:.2f} s")
+        f = gflop(step)
+        print(f"  training step (batch {B}): {t:.2f} s  [{f:.0f} GFLOP forward + backward, {f / t:.0f} GFLOP/s]")
 
 
 def main() -> None:
