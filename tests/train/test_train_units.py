@@ -42,7 +42,7 @@ def test_run_config_defaults_follow_the_paper_and_round_trip(tmp_path):
     assert resolve_rollout_every(t, 100) == 10 and resolve_rollout_every(TrainConfig(rollout_every=0), 100) == 0
     # the data pipeline takes the windows from the policy and the augmentation seed from train.seed
     assert (config.data.horizon, config.data.n_obs_steps, config.data.seed) == (config.policy_config.horizon, 2, 3)
-    assert config.policy_config.hidden == 16 and config.data.n_demos == 100
+    assert config.policy_config.hidden == 16 and config.data.n_demos == 100 and config.data.val_fraction == 0.02
     back = RunConfig.from_dict(json.loads(config.to_json()))
     assert back.differences(config) == [] and back.to_dict() == config.to_dict()
     other = dataclasses.replace(config, train=dataclasses.replace(t, lr=2e-4, num_workers=0))

@@ -31,6 +31,9 @@ DATA_FROM_POLICY = ("n_obs_steps", "horizon", "n_action_steps", "workspace_cente
 #: DataConfig fields set by the command line (``--dataset``, ``--demos``) or by the TrainConfig
 #: (the augmentation seed is ``train.seed``; :func:`isp.data.make_dataloader` sets it).
 DATA_FROM_CLI = ("path", "n_demos", "seed")
+#: DataConfig defaults of a training run: 2% of the demos (at least one) held out for the
+#: validation loss, as in Diffusion Policy's configs.
+DATA_DEFAULTS: dict[str, Any] = {"val_fraction": 0.02}
 #: TrainConfig fields that change how a run executes but not its results: they may differ
 #: between a run and its resumption.
 RUNTIME_KEYS = ("num_workers", "eval_workers", "time_limit_min", "wandb", "device", "progress")
@@ -241,6 +244,7 @@ def build_run_config(
     policy_cfg = build_config(cls.config_class, preset, **routed["policy"])
     data_values: dict[str, Any] = {k: getattr(policy_cfg, k) for k in DATA_FROM_POLICY}
     train = config_from_dict(TrainConfig, {**(train_defaults or {}), **routed["train"]})
+    data_values.update(DATA_DEFAULTS)
     data_values.update(path=str(Path(dataset).expanduser().resolve()), n_demos=n_demos, seed=train.seed, **routed["data"])
     data = config_from_dict(DataConfig, data_values)
     return RunConfig(policy=policy, preset=preset, policy_config=policy_cfg, data=data, train=train)
