@@ -5,12 +5,15 @@
 For the paper size (image 3x76x76, fields 16/16/32/64/128, 1024 channels, nside 8, lmax 6) and the
 policy's ``tiny`` preset (3x44x44, fields 2/2/2/2/2, 8 channels, nside 4, lmax 3), at each batch
 size: eval forward under ``torch.no_grad()`` (filters cached), training forward (filters expanded),
-and training forward + backward; the median of ``repeats`` timed runs after one warm-up run.
+and training forward + backward; the median of ``repeats`` timed runs after one warm-up run. On
+the CPU it also prints the process CPU time per run divided by the thread count: on a shared,
+busy machine that is closer to what the run takes on idle cores than the wall time is.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import time
 
@@ -30,17 +33,23 @@ def _sync(device: torch.device) -> None:
         torch.cuda.synchronize()
 
 
-def timed(fn, device: torch.device, repeats: int) -> float:
-    """Median seconds of ``repeats`` calls after one warm-up call."""
+def timed(fn, device: torch.device, repeats: int) -> tuple[float, float]:
+    """Median wall seconds and median process CPU seconds per thread of ``repeats`` calls (after a warm-up)."""
     fn()
     _sync(device)
-    times = []
+    wall, cpu = [], []
     for _ in range(repeats):
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.process_time()
         fn()
         _sync(device)
-        times.append(time.perf_counter() - start)
-    return statistics.median(times)
+        wall.append(time.perf_counter() - start)
+        cpu.append((time.process_time() - start_cpu) / torch.get_num_threads())
+    return statistics.median(wall), statistics.median(cpu)
+
+
+def _ms(times: tuple[float, float], device: torch.device) -> str:
+    wall, cpu = times
+    return f"{wall * 1e3:9.1f} ms" + (f" (cpu {cpu * 1e3:8.1f})" if device.type == "cpu" else "")
 
 
 def main() -> None:
@@ -55,7 +64,8 @@ def main() -> None:
         torch.set_num_threads(args.threads)
     device = torch.device(args.device)
     name = torch.cuda.get_device_name(device) if device.type == "cuda" else f"cpu, {torch.get_num_threads()} threads"
-    print(f"torch {torch.__version__}, {name}, float32, median of {args.repeats} runs")
+    load = f", load average {os.getloadavg()[0]:.1f}" if hasattr(os, "getloadavg") else ""
+    print(f"torch {torch.__version__}, {name}, float32, median of {args.repeats} runs{load}")
     for config in args.configs:
         encoder = ImageToSphereEncoder(**CONFIGS[config]).to(device)
         n_params = sum(p.numel() for p in encoder.parameters())
@@ -82,8 +92,8 @@ def main() -> None:
             encoder.train()
             t_fwd = timed(train_forward, device, args.repeats)
             t_step = timed(train_step, device, args.repeats)
-            print(f"  batch {batch:3d}: eval forward {t_eval * 1e3:9.1f} ms | train forward {t_fwd * 1e3:9.1f} ms"
-                  f" | train forward+backward {t_step * 1e3:9.1f} ms")
+            print(f"  batch {batch:3d}: eval forward {_ms(t_eval, device)} | train forward {_ms(t_fwd, device)}"
+                  f" | train forward+backward {_ms(t_step, device)}")
 
 
 if __name__ == "__main__":
