@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 import os
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -442,7 +443,7 @@ class Trainer:
         from tqdm.auto import tqdm
 
         self._bar = tqdm(total=self.total_steps, initial=self.step, unit="step", dynamic_ncols=True, desc="train",
-                         disable=not (ctx.is_main and tc.progress), mininterval=1.0)
+                         disable=not (ctx.is_main and tc.progress), mininterval=1.0 if sys.stderr.isatty() else 30.0)
         stop = False
         while self.epoch < self.epochs and not stop:
             epoch = self.epoch
