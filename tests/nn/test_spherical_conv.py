@@ -4,7 +4,8 @@ import pytest
 import torch
 
 from isp.geometry.groups import cyclic_group_z, icosahedral_group, so3_orbit_grid
-from isp.geometry.harmonics import flat_wigner, rotate_so3_coefficients, rotate_sphere_coefficients
+from isp.geometry.grids import healpix_sphere
+from isp.geometry.harmonics import flat_wigner, rotate_so3_coefficients, rotate_sphere_coefficients, spherical_harmonics
 from isp.geometry.rotations import random_rotations
 from isp.nn.spherical_conv import S2Conv, SO3Activation, SO3Conv, so3_local_grid
 
@@ -49,9 +50,6 @@ def test_s2conv_is_the_spatial_correlation():
     conv = S2Conv(1, 1, 2).double()
     x = torch.randn(1, 1, 9, dtype=torch.float64)
     g = random_rotations(3, torch.Generator().manual_seed(2))
-    from isp.geometry.grids import healpix_sphere
-    from isp.geometry.harmonics import spherical_harmonics
-
     pts = healpix_sphere(32)
     Y = spherical_harmonics(pts, 2)
     f = Y @ x[0, 0]

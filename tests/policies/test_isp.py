@@ -1,7 +1,5 @@
 """ISP-SO(3) / ISP-SO(2): whole-denoiser equivariance, API shapes, save/load, config."""
 
-import math
-
 import pytest
 import torch
 
