@@ -25,6 +25,7 @@ connection stays open except for ``payload_too_large`` (the WebSocket layer clos
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import msgpack
@@ -82,7 +83,7 @@ def decode_array(obj: Any, key: str) -> np.ndarray:
     if not isinstance(data, bytes):
         raise ProtocolError(f"{key!r}: 'data' must be raw bytes, got {type(data).__name__}")
     dt = np.dtype(dtype)
-    expected = int(np.prod(shape, dtype=np.int64)) * dt.itemsize
+    expected = math.prod(shape) * dt.itemsize  # Python ints: no overflow on absurd shapes
     if len(data) != expected:
         raise ProtocolError(f"{key!r}: {len(data)} bytes do not match shape {tuple(shape)} of {dt.name} ({expected} bytes)")
     return np.frombuffer(data, dtype=dt).reshape(shape)
