@@ -27,7 +27,7 @@ def _encoded(**changes):
         (_encoded(dtype="<U4"), "not allowed"),
         (_encoded(shape=[2, 4]), "24 bytes do not match shape \\(2, 4\\)"),
         (_encoded(shape=[-1, 6]), "non-negative integers"),
-        (_encoded(shape=[2**62, 4]), "do not match shape"),  # would overflow int64 to 0 bytes
+        (_encoded(shape=[2**62, 4], data=b""), "do not match shape"),  # int64 arithmetic would wrap to 0 bytes
         (_encoded(shape="2x3"), "list of at most"),
         (_encoded(data="text"), "raw bytes"),
         ([1, 2, 3], "expected an encoded array"),
