@@ -149,3 +149,15 @@ def test_against_real_server(server, policy):
     assert stats.requests >= 2 and stats.executed >= 10
     assert all(a.shape == (10,) and np.isfinite(a).all() for a, _ in received)
     assert all(b > a for (_, a), (_, b) in zip(received, received[1:]))
+
+
+def test_frame_capture_time_sets_the_chunk_time():
+    """A frame captured 0.1 s before the tick: its chunk's actions are due 0.1 s earlier."""
+    executor, requester, executed = make_executor(latency=0.25)
+    ticks = iter(range(10**6))
+    executor.get_frame = lambda: ({"tick": next(ticks)}, executor.clock() - 0.1)
+    stats = executor.run(n_ticks=30)
+    assert requester.started[0][0] == pytest.approx(-0.1)
+    for due, now in executed:
+        assert abs(due - now) < 1e-6  # action i of a chunk observed at t runs at t + i dt
+    assert stats.dropped >= 4  # the first chunk arrives 0.35 s after its observation: 0..3 passed

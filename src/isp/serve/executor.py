@@ -5,6 +5,8 @@ action i is due at t_obs + i dt (dt = 1 / rate_hz), matching the policy's conven
 0 belongs to the observation's own step. Every tick the loop
 
 1. captures a frame (``get_frame()``), keeping the last ``n_obs_steps`` as the request history;
+   ``get_frame`` may return ``(frame, t_capture)`` on ``clock``'s time base (e.g. a camera that
+   delivers frames 50 ms old), else the frame is stamped with the tick time;
 2. installs a chunk that has arrived (it supersedes what is left of the previous one);
 3. executes the due action, ``on_action(action, now)`` with action i = round((now - t_obs) / dt);
    actions whose time has passed (skipped while the request was in flight) are dropped, never
@@ -116,7 +118,7 @@ class ChunkExecutor:
     def __init__(
         self,
         request: RequestFn | Requester,
-        get_frame: Callable[[], Frame],
+        get_frame: Callable[[], Frame | tuple[Frame, float]],
         on_action: Callable[[np.ndarray, float], None],
         rate_hz: float,
         *,
@@ -152,7 +154,9 @@ class ChunkExecutor:
         """One control tick (no sleeping)."""
         now = self.clock()
         self.stats.ticks += 1
-        self.frames.append(self.get_frame())
+        captured = self.get_frame()
+        frame, t_frame = captured if isinstance(captured, tuple) else (captured, now)
+        self.frames.append(frame)
         result = self.requester.poll()
         if result is not None:
             actions, t_obs = result
@@ -171,7 +175,7 @@ class ChunkExecutor:
         if not self.requester.busy and remaining <= self.lead:
             self._request_started = now
             self.stats.requests += 1
-            self.requester.start(list(self.frames), now)
+            self.requester.start(list(self.frames), t_frame)
 
     def _due(self, now: float) -> np.ndarray | None:
         chunk = self.chunk
