@@ -101,6 +101,8 @@ def test_out_dir_holding_another_run_is_not_overwritten(capsys, dataset, finishe
 def test_resume_refusals(capsys, dataset, finished_run, tmp_path):
     before = _digest(finished_run)
     _one_line_error(capsys, ["train", "--resume", str(finished_run)], "the run has finished")
+    # runtime-only keys may change on resume (the refusal comes later, from the finished state)
+    _one_line_error(capsys, ["train", "--resume", str(finished_run), "train.num_workers=1", "--device", "cpu"], "the run has finished")
     _one_line_error(capsys, ["train", "--resume", str(finished_run), "train.lr=0.5"], "config cannot change", "train.lr")
     _one_line_error(capsys, ["train", "--resume", str(finished_run), "--policy", "isp_so3"], "started with --policy tiny_diffusion")
     _one_line_error(capsys, ["train", "--resume", str(tmp_path)], "not a training run directory")

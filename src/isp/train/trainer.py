@@ -408,9 +408,7 @@ class Trainer:
                 self.eval_env["horizon"] = self.train_cfg.eval_horizon
         self._build_model()
         # nothing is written before the data, the task and the policy have been checked
-        if self.resume:
-            self._on_main(lambda: atomic_write_text(self.run_dir / CONFIG_FILE, self.config.to_json()))
-        else:
+        if not self.resume:
             self._on_main(lambda: start_run_dir(self.run_dir, self.config))
         self.train_loader = self._loader(self.train_ds, per_rank)
         self.val_loader = None
@@ -421,6 +419,8 @@ class Trainer:
         self.top_k = TopK(self.ckpt_root, tc.top_k)
         if self.resume:
             self._restore()
+            # the runtime-only keys (workers, device, ...) may have changed
+            self._on_main(lambda: atomic_write_text(self.run_dir / CONFIG_FILE, self.config.to_json()))
         else:
             seed_everything(tc.seed + 7919 * ctx.rank)
         if ctx.is_main:
