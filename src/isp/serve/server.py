@@ -31,7 +31,7 @@ import ssl
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from http import HTTPStatus
 from typing import Any
 
@@ -74,8 +74,6 @@ class Session:
     agent: SeededAgent
     pending: asyncio.Task | None = None
     closed: bool = False  # the client has gone: a job still queued for it is skipped
-    requests: int = 0
-    opened: float = field(default_factory=time.monotonic)
 
 
 class PolicyServer:
@@ -256,7 +254,6 @@ class PolicyServer:
                 if result is None:
                     return
                 action, queue_ms, inference_ms = result
-                session.requests += 1
                 if action is None:
                     reply = {"type": "observed", "id": request_id}
                 else:
