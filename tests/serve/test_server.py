@@ -126,6 +126,16 @@ def test_malformed_frames_get_clear_errors_and_session_survives(server, rng):
         assert client.get_action(make_frame(rng)).shape[1] == 10  # same connection still serves
 
 
+def test_image_size_change_needs_reset(server, rng):
+    with PolicyClient(server.url) as client:
+        client.get_action(make_frame(rng, size=84))
+        with pytest.raises(RemoteError, match="96x96 .* but this episode's frames are 84x84; reset"):
+            client.get_action(make_frame(rng, size=96))
+        client.get_action(make_frame(rng, size=84))  # the history was left as it was
+        client.reset()
+        assert client.get_action(make_frame(rng, size=96)).shape[1] == 10
+
+
 def test_malformed_messages(server, rng):
     with raw(server.url) as ws:
         def ask(payload):

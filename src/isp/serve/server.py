@@ -219,6 +219,7 @@ class PolicyServer:
                     return
                 frame = protocol.decode_frame(message.get("obs"), FRAME_KEYS)
                 validate_frame(frame, self.camera, self.policy.config.image_shape)
+                self._check_same_size(session, frame["image"].shape)
                 self._jobs += 1
                 session.pending = asyncio.create_task(self._run(ws, session, kind, frame, request_id))
             else:
@@ -228,6 +229,18 @@ class PolicyServer:
         except Exception as exc:  # a bug: tell the client, log it, keep the session
             log.exception("session %d: failed to handle a message", session.id)
             await self._send(ws, protocol.error_message(INTERNAL, f"{type(exc).__name__}: {exc}", request_id))
+
+    def _check_same_size(self, session: Session, shape: tuple[int, ...]) -> None:
+        """The frames of one history are stacked: an image size change needs a reset first."""
+        if not session.agent.history:
+            return
+        size = self.camera.output_size(shape[0], shape[1])
+        before = session.agent.history[-1]["image"].shape[:2]
+        if tuple(size) != tuple(before):
+            raise ValueError(
+                f"obs 'image': {shape[0]}x{shape[1]} gives {size[0]}x{size[1]} after the camera pipeline, but this "
+                f"episode's frames are {before[0]}x{before[1]}; reset() before changing the image size"
+            )
 
     async def _run(self, ws: ServerConnection, session: Session, kind: str, frame: dict[str, np.ndarray], request_id: Any) -> None:
         submitted = time.perf_counter()
