@@ -8,6 +8,7 @@ from isp.sim.experts.base import WaypointExpert
 from isp.sim.experts.tasks import (
     LiftExpert,
     NutAssemblyExpert,
+    PickPlaceExpert,
     SquareExpert,
     StackExpert,
     StackThreeExpert,
@@ -19,6 +20,7 @@ EXPERTS: dict[str, type[WaypointExpert]] = {
     "stack_three_d1": StackThreeExpert,
     "square_d2": SquareExpert,
     "nut_assembly_d0": NutAssemblyExpert,
+    "pick_place_d0": PickPlaceExpert,
 }
 
 

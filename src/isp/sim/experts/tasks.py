@@ -7,7 +7,7 @@ the gripper's current yaw, so the wrist never turns more than 45 (or 90) degrees
 
 from __future__ import annotations
 
-from typing import Iterator
+from typing import Callable, Iterator
 
 import numpy as np
 
@@ -28,16 +28,62 @@ class PrimitiveExpert(WaypointExpert):
     """Grasp, carry (a rigid turn about z plus a translation of hand and object) and release."""
 
     approach = 0.08  # m above a grasp point before descending
-    close_steps = 10
+    close_steps = 15
     open_steps = 8
 
-    def grasp(self, pos: np.ndarray, yaw: float, approach: float | None = None) -> Iterator[Move]:
-        """Open above ``pos``, descend, close."""
-        rot = down(yaw)
-        above = pos + [0.0, 0.0, self.approach if approach is None else approach]
-        yield Move(above, rot, OPEN)
-        yield Move(pos, rot, OPEN, settle=3, speed=0.6)
-        yield Move(pos, rot, CLOSE, settle=self.close_steps)
+    def wait_still(self, max_steps: int = 30, tol: float = 0.001) -> Iterator[Move]:
+        """Hold the command until the grip site moves less than ``tol`` metres per step (the OSC
+        controller lags a moving target by several centimetres and overshoots a little)."""
+        previous, _ = self.env.eef_pose()
+        for _ in range(max_steps // 2):
+            pos, rot = self.target
+            yield Move(pos, rot, self._gripper, settle=1)
+            current, _ = self.env.eef_pose()
+            if np.linalg.norm(current - previous) < 2 * tol:
+                return
+            previous = current
+
+    def servo(self, pos: np.ndarray, rot: np.ndarray, gripper: float, iterations: int = 2, settle: int = 2) -> Iterator[Move]:
+        """Correct the command by the measured horizontal tracking error until the grip site itself is
+        over ``pos`` (height is left to the command: contacts make the vertical error meaningless)."""
+        for _ in range(iterations):
+            yield from self.wait_still()
+            actual, _ = self.env.eef_pose()
+            error = pos - actual
+            error[2] = 0.0
+            if np.linalg.norm(error) < 0.002:
+                return
+            yield Move(self.target[0] + error, rot, gripper, settle=settle)
+
+    def holding(self) -> bool:
+        """Fingers stopped apart: something is between them."""
+        return float(self.env.last_obs["robot0_gripper_qpos"][0] - self.env.last_obs["robot0_gripper_qpos"][1]) > self.empty_grip
+
+    empty_grip = 0.006  # finger opening (m) below which the hand has closed on nothing
+    grasp_tries = 3
+
+    def grasp(self, locate: Callable[[], tuple[np.ndarray, float]], approach: float | None = None) -> Iterator[Move]:
+        """Go above the grasp point, look again (the object may still have been settling), servo
+        onto it, descend, close; open, back off and try again while the hand closed on nothing.
+
+        ``locate() -> (grasp point (3,), gripper yaw)`` reads the scene when called."""
+        height = self.approach if approach is None else approach
+        for _ in range(self.grasp_tries):
+            pos, yaw = locate()
+            yield Move(pos + [0.0, 0.0, height], down(yaw), OPEN)
+            pos, yaw = locate()
+            yield Move(pos + [0.0, 0.0, height], down(yaw), OPEN)
+            yield from self.servo(pos + [0.0, 0.0, height], down(yaw), OPEN)
+            offset = self.target[0] - (pos + [0.0, 0.0, height])
+            offset[2] = 0.0
+            yield Move(pos + offset, down(yaw), OPEN, speed=0.5)
+            yield from self.servo(pos, down(yaw), OPEN, iterations=1)
+            yield from self.wait_still()
+            yield Move(self.target[0], down(yaw), CLOSE, settle=self.close_steps)
+            if self.holding():
+                return
+            yield Move(self.target[0], down(yaw), OPEN, settle=4)
+            yield Move(self.target[0] + [0.0, 0.0, height], down(yaw), OPEN)
 
     def lift_to(self, z: float, settle: int = 2, speed: float = 1.0) -> Iterator[Move]:
         pos, rot = self.target
@@ -75,8 +121,10 @@ class PrimitiveExpert(WaypointExpert):
         """Lift to ``carry_z``, go over ``goal`` at ``hover`` above it, refine, descend slowly, release."""
         yield from self.lift_to(carry_z)
         above = goal + [0.0, 0.0, hover]
-        yield from self.carry(body, above, goal_yaw, order, settle=4)
-        yield from self.carry(body, above, goal_yaw, order, settle=2, speed=0.5)  # correct the residual error
+        yield from self.carry(body, above, goal_yaw, order)
+        yield from self.wait_still()
+        yield from self.carry(body, above, goal_yaw, order, speed=0.5)  # correct the residual error
+        yield from self.wait_still()
         yield from self.carry(body, goal, goal_yaw, order, settle=3, speed=0.4)
         yield from self.release()
 
@@ -92,8 +140,11 @@ class CubeExpert(PrimitiveExpert):
         return pos, yaw_of(rot), float(obj.size[2])
 
     def pick_cube(self, name: str) -> Iterator[Move]:
-        pos, yaw, half = self.cube(name)
-        yield from self.grasp(pos - [0.0, 0.0, 0.25 * half], self.grasp_yaw(yaw, 4))
+        def locate() -> tuple[np.ndarray, float]:
+            pos, yaw, half = self.cube(name)
+            return pos - [0.0, 0.0, 0.25 * half], self.grasp_yaw(yaw, 4)
+
+        yield from self.grasp(locate)
 
     def stack_on(self, top: str, bottom: str, carry_z: float) -> Iterator[Move]:
         yield from self.pick_cube(top)
@@ -129,10 +180,16 @@ class StackThreeExpert(CubeExpert):
 class NutExpert(PrimitiveExpert):
     """Grasp a nut by its handle (fingers across the handle bar), drop it over its peg."""
 
+    handle_shift = 0.01  # m along the handle, away from the ring
+
     def pick_nut(self, nut) -> Iterator[Move]:
-        handle = self.site_pos(f"{nut.name}_handle_site")
-        _, rot = self.body_pose(nut.root_body)
-        yield from self.grasp(handle + [0.0, 0.0, 0.0], self.grasp_yaw(yaw_of(rot), 2))
+        def locate() -> tuple[np.ndarray, float]:
+            _, rot = self.body_pose(nut.root_body)
+            # a little outward along the handle, so the fingers clear the nut's ring
+            point = self.site_pos(f"{nut.name}_handle_site") + self.handle_shift * rot[:, 0]
+            return point, self.grasp_yaw(yaw_of(rot), 2)
+
+        yield from self.grasp(locate)
 
     def nut_on_peg(self, nut, peg: str, order: int) -> Iterator[Move]:
         yield from self.pick_nut(nut)
@@ -154,3 +211,93 @@ class NutAssemblyExpert(NutExpert):
         yield from self.nut_on_peg(env.nuts[0], "peg1", 4)
         yield from self.nut_on_peg(env.nuts[1], "peg2", 0)
         yield from self.lift_to(self.target[0][2] + 0.05, settle=20)
+
+
+# ---------------------------------------------------------------- pick and place
+
+
+class PickPlaceExpert(PrimitiveExpert):
+    """Each of milk, bread, cereal and can from the left bin into its quarter of the right bin, the
+    highest object first. Objects are boxes here (a can's box is its bounding box); the fingers close
+    across the box's narrower horizontal side, a few centimetres below its top."""
+
+    # collision extents in the object frame (min corner, max corner), measured from the meshes
+    BOXES = {
+        "Milk": ((-0.02, -0.02, -0.061), (0.02, 0.02, 0.083)),
+        "Bread": ((-0.024, -0.02, -0.023), (0.024, 0.02, 0.025)),
+        "Cereal": ((-0.05, -0.015, -0.075), (0.05, 0.015, 0.075)),
+        "Can": ((-0.025, -0.025, -0.04), (0.025, 0.025, 0.04)),
+    }
+    ROUND = {"Can"}
+    wall_clearance = 0.05  # m between an object's bottom and the bins' wall tops while carrying
+    attempts = 2
+
+    def corners(self, name: str) -> np.ndarray:
+        """(8, 3) world corners of an object's box."""
+        obj = self._object(name)
+        pos, rot = self.body_pose(obj.root_body)
+        lo, hi = self.BOXES[name]
+        local = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+        return pos + local @ rot.T
+
+    def _object(self, name: str):
+        return next(o for o in self.env.robosuite_env.objects if o.name == name)
+
+    def locate(self, name: str) -> tuple[np.ndarray, float]:
+        """Grasp point (centre of the box's top, a little down) and the gripper yaw."""
+        obj = self._object(name)
+        _, rot = self.body_pose(obj.root_body)
+        corners = self.corners(name)
+        lo, hi = np.asarray(self.BOXES[name][0]), np.asarray(self.BOXES[name][1])
+        vertical = int(np.argmax(np.abs(rot[2])))  # the object axis closest to world z
+        horizontal = [a for a in range(3) if a != vertical]
+        extent = hi - lo
+        narrow = min(horizontal, key=lambda a: extent[a])
+        axis = rot[:, narrow]
+        # fingers (site x, at yaw + 90 deg) along the narrow side
+        yaw_fingers = float(np.arctan2(axis[1], axis[0])) - np.pi / 2
+        order = 0 if name in self.ROUND else (4 if abs(extent[horizontal[0]] - extent[horizontal[1]]) < 0.01 else 2)
+        yaw = self.grasp_yaw(yaw_fingers, order)
+        top = corners[:, 2].max()
+        depth = min(0.025, 0.5 * extent[vertical])
+        centre = corners.mean(0)
+        return np.array([centre[0], centre[1], top - depth]), yaw
+
+    def placed(self, index: int, name: str) -> bool:
+        obj = self._object(name)
+        return not self.env.robosuite_env.not_in_bin(self.body_pose(obj.root_body)[0], index)
+
+    def plan(self) -> Iterator[Move]:
+        env = self.env.robosuite_env
+        names = [o.name for o in env.objects]
+        wall_top = env.bin2_pos[2] + 0.1
+        floor = env.bin2_pos[2] + 0.02
+        tries = {name: 0 for name in names}
+        while True:
+            todo = [n for i, n in enumerate(names) if not self.placed(i, n) and tries[n] < self.attempts]
+            if not todo:
+                break
+            name = max(todo, key=lambda n: self.corners(n)[:, 2].max())
+            tries[name] += 1
+            index = names.index(name)
+            yield from self.grasp(lambda: self.locate(name), approach=0.06)
+            if not self.holding():
+                continue
+            obj = self._object(name)
+            # carry height: the object's bottom clears the walls
+            hand, _ = self.env.eef_pose()
+            below = hand[2] - self.corners(name)[:, 2].min()
+            carry_z = wall_top + self.wall_clearance + below
+            target = env.target_bin_placements[index]
+            origin, _ = self.body_pose(obj.root_body)
+            origin_above_bottom = origin[2] - self.corners(name)[:, 2].min()
+            goal = np.array([target[0], target[1], floor + origin_above_bottom + 0.03])
+            yield from self.lift_to(carry_z)
+            above = goal.copy()
+            above[2] = carry_z - below + origin_above_bottom
+            yield from self.carry(obj.root_body, above)
+            yield from self.wait_still()
+            yield from self.carry(obj.root_body, goal, speed=0.6)
+            pos, rot = self.target
+            yield Move(pos, rot, OPEN, settle=self.open_steps)
+            yield Move(np.array([pos[0], pos[1], carry_z]), rot, OPEN)
