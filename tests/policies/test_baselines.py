@@ -10,6 +10,7 @@ from isp.geometry.normalization import PositionNormalizer
 from isp.geometry.rotations import matrix_to_quat, random_rotations, rot6d_to_matrix, rotation_about_z
 from isp.policies.config import build_config
 from isp.policies.diffusion_policy import DiffusionPolicyConfig
+from transfer_log import count_transfers
 
 METHODS = ["diffusion_policy", "equidiff", "act"]
 CENTER = torch.tensor([0.0, 0.0, 0.8])
@@ -91,6 +92,13 @@ def test_predict_action_and_save_load(name, generator, tmp_path):
     loaded = isp.load_policy(tmp_path / name, expected_policy=name)
     assert type(loaded) is type(policy) and loaded.config == policy.config
     assert torch.equal(predict(loaded, obs), action)
+
+
+@pytest.mark.parametrize("name", ["diffusion_policy", "equidiff"])
+def test_sampling_copies_nothing_to_the_device_per_step(name, generator):
+    policy = tiny(name).eval()
+    obs = make_obs(1, policy.config.n_obs_steps, generator)
+    assert count_transfers(policy, obs, 4, "ddim") == ["aten._to_copy.default"]  # the CPU-drawn noise, once
 
 
 def test_presets_and_defaults():

@@ -13,6 +13,7 @@ from isp.nn.unet1d import ConditionalUnet1D
 from isp.policies.config import build_config
 from isp.policies.diffusion import DiffusionConfig, DiffusionPolicyBase, make_scheduler
 from isp.policies.ema import EMA
+from transfer_log import count_transfers
 
 
 @dataclasses.dataclass
@@ -241,3 +242,18 @@ def test_ema_of_a_policy_copies_the_normalizer(generator):
 def test_construction_keeps_the_config():
     config = build_config(ToyConfig)
     assert ToyPolicy(config).config == config  # num_inference_steps stays None (= 16 for DDIM)
+
+
+class CopyingPolicy(ToyPolicy):
+    """Negative control: builds a host tensor and moves it to the device at every step."""
+
+    def denoise_with_cond(self, cond, noisy_action, timestep):
+        return super().denoise_with_cond(cond, noisy_action, timestep) * torch.tensor(1.0).to(noisy_action.device)
+
+
+@pytest.mark.parametrize("sampler,steps", [("ddim", 8), ("ddpm", 10)])
+def test_no_host_to_device_copies_inside_the_loop(sampler, steps, generator):
+    torch.manual_seed(0)
+    obs = make_obs(2, ToyConfig(), generator)
+    assert count_transfers(ToyPolicy(ToyConfig()).eval(), obs, steps, sampler) == ["aten._to_copy.default"]  # the noise, once
+    assert len(count_transfers(CopyingPolicy(ToyConfig()).eval(), obs, steps, sampler)) == steps + 1
