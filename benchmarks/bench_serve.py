@@ -107,6 +107,40 @@ def throughput(url: str, clients: int, seconds: float) -> None:
     print(f"  {clients:2d} clients: {len(latencies) / elapsed:7.1f} requests/s, latency {ms(latencies)}" + (f", {len(errors)} errors: {errors[0]}" if errors else ""))
 
 
+def memory(policy, cycles: int) -> None:
+    """Server memory over many sessions: each client resets, infers and leaves; every other one
+    leaves with its request still queued. RSS of this process (server thread + clients)."""
+    from websockets.sync.client import connect
+
+    from isp.serve import protocol
+
+    def rss_mib() -> float:
+        with open("/proc/self/status") as status:
+            return int(next(line for line in status if line.startswith("VmRSS")).split()[1]) / 1024
+
+    f = frame(np.random.default_rng(3), 224)
+    with ServerThread(PolicyServer(policy)) as server:
+        def run(n: int) -> None:
+            for i in range(n):
+                with PolicyClient(server.url) as client:
+                    client.reset(seed=i)
+                    client.get_action(f)
+                with connect(server.url, compression=None, proxy=None) as ws:  # leaves mid-request
+                    ws.send(protocol.pack({"type": "infer", "obs": f}))
+
+        run(10)
+        base = rss_mib()
+        for k in range(3):
+            threads = [threading.Thread(target=run, args=(cycles // 4,)) for _ in range(4)]
+            for t in threads:
+                t.start()
+            for t in threads:
+                t.join()
+            time.sleep(0.5)
+            print(f"  after {2 * (k + 1) * (cycles // 4) * 4} more sessions: RSS {rss_mib():.0f} MiB (baseline {base:.0f}), "
+                  f"open sessions {len(server.server.sessions)}, queued jobs {server.server._jobs}")
+
+
 def camera_cost(repeats: int) -> None:
     camera = CameraPipeline(crop=480, resize=224)
     raw = np.random.default_rng(2).integers(0, 256, (720, 720, 3), dtype=np.uint8)
@@ -140,7 +174,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--checkpoint", default=None, help="serve this checkpoint (default: a fresh tiny diffusion_policy)")
     parser.add_argument("--inference-steps", type=int, default=2, help="DDIM steps of the fresh tiny policy")
-    parser.add_argument("--parts", default="overhead,camera,throughput", help="comma-separated: overhead, camera, throughput, closed_loop")
+    parser.add_argument("--parts", default="overhead,camera,throughput", help="comma-separated: overhead, camera, throughput, memory, closed_loop")
     parser.add_argument("--repeats", type=int, default=30)
     parser.add_argument("--seconds", type=float, default=5.0, help="duration of each throughput run")
     parser.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's choice)")
@@ -168,6 +202,9 @@ def main() -> None:
                 print("round-trip overhead on loopback (server thread in this process, calls interleaved):")
                 for size in (84, 224):
                     overhead(policy, server.url, size, args.repeats)
+        if "memory" in parts:
+            print("memory over many sessions (4 clients at a time, 224x224 frames):")
+            memory(policy, args.repeats * 4)
         if "camera" in parts:
             camera_cost(args.repeats)
         if "throughput" in parts:
