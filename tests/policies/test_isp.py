@@ -6,6 +6,7 @@ import torch
 import isp
 from isp.errors import ConfigError
 from isp.policies.base import policy_class
+from transfer_log import count_transfers
 from isp.geometry.actions import rotate_action, rotate_observation
 from isp.geometry.groups import cyclic_group_z, icosahedral_group
 from isp.geometry.rotations import matrix_to_quat, random_rotations, rotation_about_z
@@ -120,3 +121,9 @@ def test_sampling_offsets_enlarge_S_and_keep_equivariance():
     assert policy.n_elements == 16
     errors = relative_errors(policy, policy.symmetry_group(), torch.Generator().manual_seed(6))
     assert errors.max() <= 1e-8
+
+
+def test_sampling_copies_nothing_to_the_device_per_step():
+    policy = make("isp_so3").eval()
+    obs = random_obs(policy.config, 1, torch.Generator().manual_seed(7), torch.float32)
+    assert count_transfers(policy, obs, 4, "ddim") == ["aten._to_copy.default"]  # the CPU-drawn noise, once
