@@ -4,4 +4,5 @@ import sys
 
 from isp.cli import main
 
-sys.exit(main(["train", *sys.argv[1:]]))
+if __name__ == "__main__":  # simulator workers (spawn) re-import this module: they must not train
+    sys.exit(main(["train", *sys.argv[1:]]))

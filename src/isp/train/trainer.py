@@ -350,8 +350,8 @@ class Trainer:
         total, count = dist_utils.all_reduce_sum([total, count], self.ctx, self.device)
         return total / count if count else None
 
-    def _evaluate(self) -> dict[str, Any] | None:
-        """Rollouts of the EMA policy in the simulator (rank 0); the others wait."""
+    def _evaluate(self, epoch_label: int) -> dict[str, Any] | None:
+        """Rollouts of the EMA policy in the simulator (rank 0) after epoch ``epoch_label`` (1-based); the others wait."""
         result = None
         if self.ctx.is_main:
             from isp.train.evaluation import LoadedAgentFactory, evaluate_agent, evaluate_checkpoint
@@ -359,7 +359,7 @@ class Trainer:
             tc = self.train_cfg
             common = dict(
                 task=self.eval_task, episodes=tc.n_eval_episodes, seed=tc.eval_seed, workers=tc.eval_workers,
-                videos=tc.eval_videos, video_dir=self.run_dir / "videos" / f"epoch{self.epoch:05d}", device=str(self.device),
+                videos=tc.eval_videos, video_dir=self.run_dir / "videos" / f"epoch{epoch_label:05d}", device=str(self.device),
                 env_kwargs=self.eval_env, echo=self.say, video_root=self.run_dir, progress=False,
             )
             saved = rng_state()
@@ -526,7 +526,7 @@ class Trainer:
         if self.logger is not None:
             self.logger.log("epoch", self.step, epoch, self.elapsed(), record)
         rollout = bool(self.rollout_every) and (done % self.rollout_every == 0 or final)
-        evaluated = self._evaluate() if rollout else None
+        evaluated = self._evaluate(done) if rollout else None
         admitted, dropped = None, []
         if evaluated is not None:
             self._last_success = evaluated["eval/success_rate"]
