@@ -13,7 +13,7 @@ import torch
 
 from trainhelpers import cli_command, cli_env, make_dataset, run_cli
 
-EPOCHS = 8
+EPOCHS = 12
 ARGS = [
     "train.rollout_every=0", f"train.epochs={EPOCHS}", "train.batch_size=8", "train.num_workers=0",
     "data.val_fraction=0.2", "train.checkpoint_every=1", "train.progress=false", "train.lr=3e-3",
@@ -50,7 +50,7 @@ def test_kill_and_resume_matches_uninterrupted_run(tmp_path):
     deadline = time.time() + 120
     while _latest_epoch(killed) < 3 and proc.poll() is None and time.time() < deadline:
         time.sleep(0.02)
-    time.sleep(0.15)  # into the next epoch: the kill loses part of an epoch
+    time.sleep(0.1)  # into the next epoch: the kill loses part of an epoch
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     assert proc.returncode == -signal.SIGKILL, f"the run ended before it was killed: {proc.stderr.read()[-2000:]}"
