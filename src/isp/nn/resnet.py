@@ -45,9 +45,10 @@ class BasicBlock(nn.Module):
 
 
 class ResNet18Backbone(nn.Module):
-    """(N, 3, H, W) -> (N, 8 * width, ~H/32, ~W/32) feature map."""
+    """(N, 3, H, W) -> (N, 8 * width, ~H/32, ~W/32) feature map (``strides`` of the four stages:
+    the standard (1, 2, 2, 2); fewer halvings keep a larger map)."""
 
-    def __init__(self, width: int = 64, in_channels: int = 3):
+    def __init__(self, width: int = 64, in_channels: int = 3, strides: tuple[int, int, int, int] = (1, 2, 2, 2)):
         super().__init__()
         self.stem = nn.Sequential(
             nn.Conv2d(in_channels, width, 7, stride=2, padding=3, bias=False),
@@ -57,9 +58,8 @@ class ResNet18Backbone(nn.Module):
         )
         stages = []
         channels = width
-        for i, mult in enumerate((1, 2, 4, 8)):
+        for mult, stride in zip((1, 2, 4, 8), strides):
             out = width * mult
-            stride = 1 if i == 0 else 2
             stages.append(nn.Sequential(BasicBlock(channels, out, stride), BasicBlock(out, out)))
             channels = out
         self.stages = nn.Sequential(*stages)
