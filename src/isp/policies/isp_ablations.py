@@ -30,7 +30,7 @@ from torch import nn
 from isp.geometry.actions import ACTION_DIM
 from isp.geometry.harmonics import so3_dim
 from isp.nn.resnet import ResNet18Backbone
-from isp.nn.sphere import ImageToSphereEncoder, OrthographicProjection
+from isp.nn.sphere import ImageToSphereEncoder
 from isp.nn.unet1d import ConditionalUnet1D
 from isp.policies.base import register_policy
 from isp.policies.isp import IspConfig, IspPolicy, IspSO2Config, IspSO3Config
