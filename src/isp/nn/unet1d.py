@@ -9,7 +9,8 @@ vector z. Every residual block is
 with ``Block = Conv1d(kernel) -> GroupNorm(8) -> Mish`` and ``(gamma, beta) = Linear(Mish(z))``
 (FiLM). The encoder has two residual blocks per level and a stride-2 convolution between
 levels; the decoder has one level fewer, each concatenating the encoder output of the same
-resolution (skip connection) and ending in a stride-2 transposed convolution; a final block and a 1x1 convolution map back to the input channels.
+resolution (skip connection) and ending in a stride-2 transposed convolution; a final block and
+a 1x1 convolution map back to the input channels.
 
 Sequences are batch-first and time-second: ``sample`` is (N, horizon, input_dim). N may be
 B * |S| (one sequence per group element) as in ISP; the FiLM parameters are computed once per

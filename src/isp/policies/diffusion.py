@@ -13,10 +13,10 @@ Sampling: every scheduler step of DDPM ("fixed_small" variance) and of DDIM (eta
 with per-step coefficients (c_x0, c_x, c_eps, sigma) that only depend on the schedule. The
 schedules (betas, abar, the inference timesteps) come from diffusers' ``DDPMScheduler`` /
 ``DDIMScheduler``; the coefficients are computed once in float64 from them and cast once per
-(device, dtype) to a cached device copy, and all the noise of a sampling run is drawn in one call before the loop, so the loop
-does no host-device transfer and no synchronisation (diffusers' DDPM ``step`` searches its
-timestep array on every call). ``tests/policies/test_diffusion.py`` checks the loop against
-diffusers' own ``step``.
+(device, dtype) to a cached device copy, and all the noise of a sampling run is drawn in one
+call before the loop, so the loop does no host-device transfer and no synchronisation
+(diffusers' DDPM ``step`` searches its timestep array on every call). The tests check the loop
+against diffusers' own ``step`` and count the transfers on a stand-in device.
 
 A subclass implements ``encode_obs(obs) -> cond`` (any tensor or structure) and
 ``denoise_with_cond(cond, noisy_action, timestep) -> eps``; the observation is encoded once
