@@ -135,7 +135,9 @@ class HarmonicTransform(nn.Module):
 
 def equivariance_correction(coefficients: torch.Tensor, rotations: torch.Tensor, lmax: int) -> torch.Tensor:
     """``c_l -> D^l(R) c_l`` per sample: (N, C, (lmax+1)^2), (N, 3, 3) -> (N, C, (lmax+1)^2)."""
-    wigner = wigner_D_blocks(rotations.to(coefficients.dtype), lmax)  # (N, d, d)
+    # Wigner matrices in the wider of the two dtypes (never in half precision when only the features are)
+    dtype = torch.promote_types(rotations.dtype, coefficients.dtype)
+    wigner = wigner_D_blocks(rotations.to(dtype), lmax).to(coefficients.dtype)  # (N, d, d)
     return torch.bmm(coefficients, wigner.transpose(1, 2))
 
 
