@@ -67,8 +67,8 @@ class OrthographicProjection(nn.Module):
     One weight per (sphere point, map cell), shared over channels, learned once per quarter-turn
     orbit of pairs (P s^2 / 4 parameters). Initialised as a Gaussian of width ``sigma`` (in [-1, 1]
     image coordinates) about each point's orthographic image point, normalised to sum 1 per point.
-    Exact property: ``proj(rot90(F, k))[..., p] = proj(F)[..., Rz(k*90)^-1-rotated p]``, i.e. the
-    signal is rotated by ``Rz(-k * 90 deg)``.
+    Exact for any weights: ``proj(rot90(F, k))[..., g p] = proj(F)[..., p]`` with ``g = Rz(-k * 90 deg)``,
+    i.e. turning the map turns the signal by g.
     """
 
     def __init__(self, map_size: int, nside: int = 8, sigma: float = 0.2) -> None:
