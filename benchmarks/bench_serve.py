@@ -16,6 +16,10 @@ from __future__ import annotations
 import argparse
 import contextlib
 import os
+
+# Passive OpenMP waiting (set before torch loads): the in-process reference and the server's worker
+# thread each own an OpenMP team; spinning idle threads of one would slow the other down on 2 cores.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 import signal
 import subprocess
 import sys
@@ -194,7 +198,10 @@ def main() -> None:
             policy = isp.make_policy("diffusion_policy", preset="tiny", num_inference_steps=args.inference_steps).eval()
             checkpoint = str(policy.save_pretrained(f"{tmp}/ckpt"))
         policy = isp.load_policy(checkpoint)
-        print(f"policy {policy.name} from {checkpoint}, image_shape {policy.config.image_shape}, torch threads {torch.get_num_threads()}")
+        print(
+        f"policy {policy.name} from {checkpoint}, image_shape {policy.config.image_shape}, torch threads {torch.get_num_threads()}, "
+        f"OMP_WAIT_POLICY={os.environ['OMP_WAIT_POLICY']}, load average {os.getloadavg()[0]:.1f}"
+    )
         if "overhead" in parts:
             # server on a thread of this process, so that it and the in-process reference share one
             # OpenMP pool (two processes on two cores make each other's spinning threads the bottleneck)
