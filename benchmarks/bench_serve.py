@@ -16,26 +16,26 @@ from __future__ import annotations
 import argparse
 import contextlib
 import os
-
-# Passive OpenMP waiting (set before torch loads): the in-process reference and the server's worker
-# thread each own an OpenMP team; spinning idle threads of one would slow the other down on 2 cores.
-os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 import signal
+import statistics
 import subprocess
 import sys
-import statistics
 import tempfile
 import threading
 import time
 
-import numpy as np
-import torch
+# Passive OpenMP waiting (set before torch loads): the in-process reference and the server's worker
+# thread each own an OpenMP team; spinning idle threads of one would slow the other down on 2 cores.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
-import isp
-from isp.data.camera import CameraPipeline
-from isp.serve.client import PolicyClient
-from isp.serve.server import PolicyServer, ServerThread
-from isp.serve.session import SeededAgent
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+import isp  # noqa: E402
+from isp.data.camera import CameraPipeline  # noqa: E402
+from isp.serve.client import PolicyClient  # noqa: E402
+from isp.serve.server import PolicyServer, ServerThread  # noqa: E402
+from isp.serve.session import SeededAgent  # noqa: E402
 
 
 def frame(rng: np.random.Generator, size: int) -> dict[str, np.ndarray]:
