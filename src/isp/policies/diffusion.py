@@ -20,7 +20,8 @@ against diffusers' own ``step`` and count the transfers on a stand-in device.
 
 A subclass implements ``encode_obs(obs) -> cond`` (any tensor or structure) and
 ``denoise_with_cond(cond, noisy_action, timestep) -> eps``; the observation is encoded once
-per ``predict_action`` however many denoising steps follow.
+per ``predict_action`` however many denoising steps follow. A subclass that predicts actions in
+another frame (e.g. the gripper frame) overrides ``action_to_model`` / ``action_from_model``.
 """
 
 from __future__ import annotations
@@ -156,6 +157,15 @@ class DiffusionPolicyBase(Policy):
         """cond, noisy action (B, horizon, 10), timestep (B,) int64 -> predicted noise (B, horizon, 10)."""
         raise NotImplementedError
 
+    def action_to_model(self, obs: dict[str, torch.Tensor], action: torch.Tensor) -> torch.Tensor:
+        """Normalised obs and world-frame action chunk (B, horizon, 10) -> the chunk in the frame the
+        network predicts in (identity here; a gripper-frame policy overrides this and its inverse)."""
+        return action
+
+    def action_from_model(self, obs: dict[str, torch.Tensor], action: torch.Tensor) -> torch.Tensor:
+        """Inverse of :meth:`action_to_model`: a sampled chunk -> normalised world-frame chunk."""
+        return action
+
     # ----- sampler ---------------------------------------------------------------------------
     def set_sampler(self, sampler: str, steps: int | None = None) -> None:
         """Switch ``predict_action`` to ``sampler`` ("ddim" or "ddpm") with ``steps`` steps.
@@ -187,7 +197,7 @@ class DiffusionPolicyBase(Policy):
         """Mean squared error between the predicted and the true noise (world-unit batch)."""
         obs = self.normalize_obs(batch["obs"])
         action = self._check_action(batch["action"], "batch['action']")
-        action = self.normalize_action(action.to(self.sqrt_abar.dtype))
+        action = self.action_to_model(obs, self.normalize_action(action.to(self.sqrt_abar.dtype)))
         B = action.shape[0]
         noise = torch.randn_like(action)
         timestep = torch.randint(0, self.config.num_train_timesteps, (B,), device=action.device)
@@ -197,7 +207,8 @@ class DiffusionPolicyBase(Policy):
 
     @torch.no_grad()
     def sample(self, obs: dict[str, torch.Tensor], generator: torch.Generator | None = None) -> torch.Tensor:
-        """Normalised obs (checked) -> normalised action chunk (B, horizon, 10) by the sampler loop."""
+        """Normalised obs (checked) -> normalised action chunk (B, horizon, 10) by the sampler loop, in
+        the network's action frame (see :meth:`action_to_model`)."""
         cond = self.encode_obs(obs)
         B = obs["eef_pos"].shape[0]
         dtype, device = self.sqrt_abar.dtype, self.sqrt_abar.device
@@ -226,7 +237,8 @@ class DiffusionPolicyBase(Policy):
         The 6-D rotation part is re-orthonormalised (Gram-Schmidt). ``generator`` makes the
         sampling deterministic (the noise is drawn on the generator's device).
         """
-        action = self.unnormalize_action(self.sample(self.normalize_obs(obs), generator))
+        obs = self.normalize_obs(obs)
+        action = self.unnormalize_action(self.action_from_model(obs, self.sample(obs, generator)))
         start = self.config.n_obs_steps - 1
         action = action[:, start : start + self.config.n_action_steps]
         rot6d = matrix_to_rot6d(rot6d_to_matrix(action[..., ROT6D]))
