@@ -395,3 +395,18 @@ def test_tls(policy, rng, tls_files, tmp_path):
         tls_context(tmp_path / "bad.pem", key)
     with pytest.raises(ConfigError, match="not found"):
         tls_context(tmp_path / "missing.pem", key)
+
+
+def test_latency_report(server, rng):
+    with PolicyClient(server.url) as client:
+        assert client.latency.count == 0 and np.isnan(client.latency.mean_rtt_ms)
+        rtts = []
+        for _ in range(3):
+            start = time.perf_counter()
+            client.get_action(make_frame(rng))
+            rtts.append((time.perf_counter() - start) * 1e3)
+        latency = client.latency
+    assert latency.count == 3
+    assert 0 < latency.last_inference_ms <= latency.last_rtt_ms <= rtts[-1]
+    assert 0 < latency.mean_rtt_ms <= np.mean(rtts)  # each call measured inside the outer timing
+    assert latency.last_overhead_ms >= 0 and latency.last_queue_ms >= 0

@@ -75,9 +75,10 @@ class PolicyClient:
             raise ServeConnectionError(f"{url}: cannot connect ({type(exc).__name__}: {exc})") from None
         self._lock = threading.Lock()
         self._ids = itertools.count(1)
-        self._rtt: list[float] = []
-        self._inference: list[float] = []
-        self._last_queue = float("nan")
+        # running sums, so a robot running for days keeps constant memory
+        self._count = 0
+        self._rtt_sum = self._inference_sum = 0.0
+        self._last = (float("nan"), float("nan"), float("nan"))  # rtt, inference, queue (ms)
         try:
             self.metadata: dict[str, Any] = self._request({"type": "metadata"})["metadata"]
         except BaseException:
@@ -105,19 +106,20 @@ class PolicyClient:
         expected = tuple(self.metadata["action"]["shape"])
         if action.shape != expected:
             raise ProtocolError(f"server answered an action of shape {action.shape}, expected {expected}")
-        self._rtt.append(rtt)
-        self._inference.append(float(reply["inference_ms"]))
-        self._last_queue = float(reply["queue_ms"])
+        inference, queue = float(reply["inference_ms"]), float(reply["queue_ms"])
+        self._count += 1
+        self._rtt_sum += rtt
+        self._inference_sum += inference
+        self._last = (rtt, inference, queue)
         return action
 
     @property
     def latency(self) -> Latency:
-        nan = float("nan")
-        if not self._rtt:
-            return Latency(0, nan, nan, nan, nan, nan)
-        return Latency(
-            len(self._rtt), self._rtt[-1], float(np.mean(self._rtt)), self._inference[-1], float(np.mean(self._inference)), self._last_queue
-        )
+        n = self._count
+        rtt, inference, queue = self._last
+        mean_rtt = self._rtt_sum / n if n else float("nan")
+        mean_inference = self._inference_sum / n if n else float("nan")
+        return Latency(n, rtt, mean_rtt, inference, mean_inference, queue)
 
     def close(self) -> None:
         self._stack.close()
