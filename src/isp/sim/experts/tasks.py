@@ -20,8 +20,15 @@ from isp.sim.experts.base import (
     down,
     gripper_yaw,
     rot_z,
+    wrap,
     yaw_of,
 )
+
+
+def _axis_rotation(axis: np.ndarray, angle: float) -> np.ndarray:
+    axis = axis / np.linalg.norm(axis)
+    k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    return np.eye(3) + np.sin(angle) * k + (1 - np.cos(angle)) * (k @ k)
 
 
 class PrimitiveExpert(WaypointExpert):
@@ -55,11 +62,26 @@ class PrimitiveExpert(WaypointExpert):
                 return
             yield Move(self.target[0] + error, rot, gripper, settle=settle)
 
+    def opening(self) -> float:
+        q = self.env.last_obs["robot0_gripper_qpos"]
+        return float(q[0] - q[1])
+
     def holding(self) -> bool:
-        """Fingers stopped apart: something is between them."""
-        return float(self.env.last_obs["robot0_gripper_qpos"][0] - self.env.last_obs["robot0_gripper_qpos"][1]) > self.empty_grip
+        """Fingers stopped between fully closed and open: something is between them."""
+        return self.empty_grip < self.opening() < self.open_grip
+
+    def wait_fingers(self, max_steps: int = 20) -> Iterator[Move]:
+        """Hold the pose until the fingers stop moving."""
+        previous = self.opening()
+        for _ in range(max_steps):
+            pos, rot = self.target
+            yield Move(pos, rot, self._gripper)
+            if abs(self.opening() - previous) < 2e-4:
+                return
+            previous = self.opening()
 
     empty_grip = 0.006  # finger opening (m) below which the hand has closed on nothing
+    open_grip = 0.07  # and above which it has not closed at all
     grasp_tries = 3
 
     def grasp(self, locate: Callable[[], tuple[np.ndarray, float]], approach: float | None = None) -> Iterator[Move]:
@@ -70,27 +92,61 @@ class PrimitiveExpert(WaypointExpert):
         height = self.approach if approach is None else approach
         for _ in range(self.grasp_tries):
             pos, yaw = locate()
-            yield Move(pos + [0.0, 0.0, height], down(yaw), OPEN)
+            yield Move(pos + [0.0, 0.0, height], self.approach_rotation(pos, yaw), OPEN)
             pos, yaw = locate()
-            yield Move(pos + [0.0, 0.0, height], down(yaw), OPEN)
-            yield from self.servo(pos + [0.0, 0.0, height], down(yaw), OPEN)
+            rot = self.approach_rotation(pos, yaw)
+            yield Move(pos + [0.0, 0.0, height], rot, OPEN)
+            yield from self.servo(pos + [0.0, 0.0, height], rot, OPEN)
             offset = self.target[0] - (pos + [0.0, 0.0, height])
             offset[2] = 0.0
-            yield Move(pos + offset, down(yaw), OPEN, speed=0.5)
-            yield from self.servo(pos, down(yaw), OPEN, iterations=1)
+            yield Move(pos + offset, rot, OPEN, speed=0.5)
+            yield from self.servo(pos, rot, OPEN, iterations=1)
             yield from self.wait_still()
-            yield Move(self.target[0], down(yaw), CLOSE, settle=self.close_steps)
+            yield Move(self.target[0], rot, CLOSE, settle=self.close_steps)
+            yield from self.wait_fingers()
             if self.holding():
                 return
-            yield Move(self.target[0], down(yaw), OPEN, settle=4)
-            yield Move(self.target[0] + [0.0, 0.0, height], down(yaw), OPEN)
+            yield Move(self.target[0], rot, OPEN, settle=4)
+            yield Move(self.target[0] + [0.0, 0.0, height], rot, OPEN)
 
     def lift_to(self, z: float, settle: int = 2, speed: float = 1.0) -> Iterator[Move]:
         pos, rot = self.target
         yield Move(np.array([pos[0], pos[1], z]), rot, self._gripper, settle=settle, speed=speed)
 
-    def grasp_yaw(self, object_yaw: float, order: int) -> float:
+    # far from the robot base a vertical hand cannot reach the table: lean it outward
+    tilt_start = 0.62  # m from the base (horizontally) where leaning starts
+    tilt_gain = 2.0  # rad per m beyond tilt_start
+    max_tilt = 0.35  # rad
+
+    def _radial(self, pos: np.ndarray) -> tuple[np.ndarray, float]:
+        base = self.body_pose(self.env.robosuite_env.robots[0].robot_model.root_body)[0]
+        radial = np.asarray(pos[:2]) - base[:2]
+        distance = float(np.linalg.norm(radial))
+        return radial / max(distance, 1e-9), distance
+
+    def tilt(self, pos: np.ndarray) -> float:
+        return float(np.clip((self._radial(pos)[1] - self.tilt_start) * self.tilt_gain, 0.0, self.max_tilt))
+
+    def grasp_yaw(self, object_yaw: float, order: int, pos: np.ndarray | None = None) -> float:
+        """The symmetric grasp yaw nearest the gripper's current yaw."""
         return closest_symmetric_yaw(object_yaw, order, gripper_yaw(self.target[1]))
+
+    def approach_rotation(self, pos: np.ndarray, yaw: float) -> np.ndarray:
+        """``down(yaw)`` leaned outward about the finger axis by :meth:`tilt` at ``pos``."""
+        rot = down(yaw)
+        angle = self.tilt(pos)
+        if angle == 0.0:
+            return rot
+        radial, _ = self._radial(pos)
+        finger = rot[:, 0]
+        if abs(finger[:2] @ radial) > 0.5:  # leaning about this axis would not move the hand outward
+            return rot
+        best = rot
+        for sign in (1.0, -1.0):
+            candidate = _axis_rotation(finger, sign * angle) @ rot
+            if candidate[:2, 2] @ radial > best[:2, 2] @ radial:  # approach axis leaning away from the base
+                best = candidate
+        return best
 
     def carry(
         self, body: str, goal: np.ndarray, goal_yaw: float | None = None, order: int = 0, speed: float = 1.0, settle: int = 2
@@ -142,7 +198,8 @@ class CubeExpert(PrimitiveExpert):
     def pick_cube(self, name: str) -> Iterator[Move]:
         def locate() -> tuple[np.ndarray, float]:
             pos, yaw, half = self.cube(name)
-            return pos - [0.0, 0.0, 0.25 * half], self.grasp_yaw(yaw, 4)
+            point = pos - [0.0, 0.0, 0.25 * half]
+            return point, self.grasp_yaw(yaw, 4, point)
 
         yield from self.grasp(locate)
 
@@ -187,7 +244,7 @@ class NutExpert(PrimitiveExpert):
             _, rot = self.body_pose(nut.root_body)
             # a little outward along the handle, so the fingers clear the nut's ring
             point = self.site_pos(f"{nut.name}_handle_site") + self.handle_shift * rot[:, 0]
-            return point, self.grasp_yaw(yaw_of(rot), 2)
+            return point, self.grasp_yaw(yaw_of(rot), 2, point)
 
         yield from self.grasp(locate)
 
@@ -257,11 +314,11 @@ class PickPlaceExpert(PrimitiveExpert):
         # fingers (site x, at yaw + 90 deg) along the narrow side
         yaw_fingers = float(np.arctan2(axis[1], axis[0])) - np.pi / 2
         order = 0 if name in self.ROUND else (4 if abs(extent[horizontal[0]] - extent[horizontal[1]]) < 0.01 else 2)
-        yaw = self.grasp_yaw(yaw_fingers, order)
         top = corners[:, 2].max()
         depth = min(0.025, 0.5 * extent[vertical])
         centre = corners.mean(0)
-        return np.array([centre[0], centre[1], top - depth]), yaw
+        point = np.array([centre[0], centre[1], top - depth])
+        return point, self.grasp_yaw(yaw_fingers, order, point)
 
     def placed(self, index: int, name: str) -> bool:
         obj = self._object(name)
