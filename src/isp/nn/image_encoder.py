@@ -109,6 +109,15 @@ class _C8Conv(nn.Module):
         self.bias = None if n_bias is None else nn.Parameter(torch.zeros(n_bias))
         self._cache: tuple[tuple, torch.Tensor, torch.Tensor | None] | None = None
 
+    def _rescale_to_he(self, gain: float = 1.0) -> None:
+        """Scale the coefficients so the EXPANDED kernel has He power: mean over outputs of
+        sum_(inputs, pixels) K^2 = 2 gain^2. The basis functions overlap, so the coefficient-space
+        estimate alone lets the signal grow about 1.7x per layer; one scalar keeps equivariance."""
+        with torch.no_grad():
+            kernel, _ = self.expand()
+            power = kernel.double().pow(2).flatten(1).sum(1).mean()
+            self.weight.mul_(gain * math.sqrt(2.0 / float(power)))
+
     def _product(self) -> torch.Tensor:
         """``(rows, n_cols)``: the weight rows (first two weight dims) times the expansion."""
         return self.weight.flatten(0, 1).flatten(1) @ self.expansion.to(self.weight.dtype)
@@ -152,6 +161,7 @@ class LiftingConv(_C8Conv):
         super().__init__((out_fields, in_channels, n_basis), basis.transpose(0, 1).flatten(1), n_basis, padding,
                          in_channels, out_fields, generator)
         self.kernel_size = kernel_size
+        self._rescale_to_he()
 
     def expand(self) -> tuple[torch.Tensor, torch.Tensor | None]:
         o, c = self.weight.shape[:2]
@@ -167,7 +177,7 @@ class RegularConv(_C8Conv):
     """
 
     def __init__(self, in_fields: int, out_fields: int, kernel_size: int, padding: int = 0, bias: bool = True,
-                 generator: torch.Generator | None = None) -> None:
+                 generator: torch.Generator | None = None, gain: float = 1.0) -> None:
         basis = steerable_basis(kernel_size)  # (i, b, k, k)
         n_basis = basis.shape[1]
         group = torch.arange(GROUP_ORDER)
@@ -177,6 +187,7 @@ class RegularConv(_C8Conv):
         super().__init__((out_fields, in_fields, GROUP_ORDER, n_basis), expansion.reshape(GROUP_ORDER * n_basis, -1),
                          n_basis, padding, in_fields * GROUP_ORDER, out_fields if bias else None, generator)
         self.kernel_size = kernel_size
+        self._rescale_to_he(gain)
 
     def expand(self) -> tuple[torch.Tensor, torch.Tensor | None]:
         o, c = self.weight.shape[:2]
@@ -198,11 +209,15 @@ class InvariantConv(_C8Conv):
         super().__init__((out_channels, in_fields, n_basis), basis.transpose(0, 1).flatten(1), n_basis, padding,
                          in_fields * GROUP_ORDER, out_channels, generator)
         self.kernel_size = kernel_size
+        self._rescale_to_he(0.25)
 
     def expand(self) -> tuple[torch.Tensor, torch.Tensor | None]:
         o, c = self.weight.shape[:2]
         k = self.kernel_size
         return self._product().view(o, c * GROUP_ORDER, k, k), self.bias
+
+
+RESIDUAL_GAIN = 0.25
 
 
 class ResidualBlock(nn.Module):
@@ -211,7 +226,9 @@ class ResidualBlock(nn.Module):
     def __init__(self, in_fields: int, out_fields: int, generator: torch.Generator | None = None) -> None:
         super().__init__()
         self.conv1 = RegularConv(in_fields, out_fields, 3, padding=1, generator=generator)
-        self.conv2 = RegularConv(out_fields, out_fields, 3, padding=1, generator=generator)
+        # the residual branch starts small (gain RESIDUAL_GAIN), so the 8 blocks without normalisation
+        # layers keep the signal scale about constant at initialisation
+        self.conv2 = RegularConv(out_fields, out_fields, 3, padding=1, generator=generator, gain=RESIDUAL_GAIN)
         self.skip = None if in_fields == out_fields else RegularConv(in_fields, out_fields, 1, bias=False,
                                                                     generator=generator)
 
