@@ -107,11 +107,11 @@ def test_projection_turns_exactly_with_the_map(map_size, generator):
 def test_harmonic_transform_is_component_normalised_and_turns_exactly(generator):
     points = healpix_hemisphere(8)
     transform = HarmonicTransform(points, lmax=6)
-    basis = transform.basis  # (P, 49) = Y / sqrt(P)
+    basis = transform.basis  # (P, 49) = Y / P
     assert basis.shape == (400, sh_dim(6)) and basis.dtype == torch.float64
     start = 0
     for l in range(7):
-        block = basis[:, start:start + 2 * l + 1] * math.sqrt(400)
+        block = basis[:, start:start + 2 * l + 1] * 400
         assert torch.allclose(block.square().sum(-1), torch.full((400,), 2.0 * l + 1, dtype=torch.float64))
         start += 2 * l + 1
     signal = torch.randn(3, 2, 400, generator=generator, dtype=torch.float64)

@@ -29,15 +29,17 @@ Pipeline of :class:`ImageToSphereEncoder` (N = B * T images):
    ``Phi[n, c, p] = sum_q W[p, q] F[n, c, q]``, one weight per (point, map cell) shared over
    channels, then ReLU. W is tied over quarter turns (``W[g p, sigma q] = W[p, q]`` for the map
    rotation sigma = rot90 and g = Rz(-90 deg)), so a rot90 of the map rotates Phi exactly.
-3. Harmonic transform: ``c = Phi @ Y / sqrt(P)`` with Y (P, (lmax+1)^2) the real spherical harmonics
-   (component normalisation) of the points: coefficients of Phi in the camera frame.
+3. Harmonic transform: ``c = Phi @ Y / P`` with Y (P, (lmax+1)^2) the real spherical harmonics
+   (component normalisation) of the points: coefficients of Phi in the camera frame. The 1/P (a
+   quadrature mean, c_00 = mean of Phi) keeps coefficients at the scale of the signal; the published
+   code's 1/sqrt(P) makes them sqrt(P) = 20 times larger, which inflates the U-Net's FiLM
+   conditioning at initialisation. The two differ by a constant only.
 4. Equivariance correction (Proposition 1): ``c_l -> D^l(R_x) c_l`` with R_x the hand orientation
    in the world frame; the signal is then expressed in the world frame.
 """
 
 from __future__ import annotations
 
-import math
 from typing import Sequence
 
 import torch
@@ -120,12 +122,12 @@ class OrthographicProjection(nn.Module):
 
 
 class HarmonicTransform(nn.Module):
-    """Sphere signal on P points -> real SH coefficients: ``(N, C, P) @ Y / sqrt(P) -> (N, C, (lmax+1)^2)``."""
+    """Sphere signal on P points -> real SH coefficients: ``(N, C, P) @ Y / P -> (N, C, (lmax+1)^2)``."""
 
     def __init__(self, points: torch.Tensor, lmax: int) -> None:
         super().__init__()
         self.lmax = lmax
-        basis = spherical_harmonics(points.double(), lmax, normalization="component") / math.sqrt(len(points))
+        basis = spherical_harmonics(points.double(), lmax, normalization="component") / len(points)
         # kept in float64 (cast at use), so a model converted to float64 has exact constants
         self.register_buffer("basis", basis, persistent=False)
 
