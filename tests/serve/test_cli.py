@@ -11,7 +11,7 @@ import sys
 import numpy as np
 import pytest
 
-from conftest import make_frame
+from serve_helpers import make_frame
 from isp.cli import main
 from isp.client import PolicyClient
 

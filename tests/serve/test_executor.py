@@ -7,7 +7,7 @@ import itertools
 import numpy as np
 import pytest
 
-from conftest import make_frame
+from serve_helpers import make_frame
 from isp.serve.client import PolicyClient
 from isp.serve.executor import ChunkExecutor
 

@@ -13,7 +13,7 @@ import pytest
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
-from conftest import make_frame
+from serve_helpers import make_frame
 from isp.errors import ConfigError
 from isp.serve import protocol
 from isp.serve.client import PolicyClient
