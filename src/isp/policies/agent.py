@@ -21,11 +21,18 @@ FRAME_KEYS = ("image", *OBS_KEYS)
 
 
 class Agent(Protocol):
-    """What an evaluation runner drives: reset per episode, then frame -> (k, 10) action chunk."""
+    """What an evaluation runner drives: reset per episode, then frame -> (k, 10) action chunk.
+
+    While a chunk is executed, the runner hands every intermediate frame to ``observe`` (where the
+    agent has one), so an agent with an observation history sees consecutive control steps, as in
+    training, rather than one frame per chunk.
+    """
 
     def reset(self) -> None: ...
 
     def act(self, frame: dict[str, np.ndarray]) -> np.ndarray: ...
+
+    def observe(self, frame: dict[str, np.ndarray]) -> None: ...
 
 
 class PolicyAgent:
@@ -51,9 +58,14 @@ class PolicyAgent:
             obs[key] = torch.from_numpy(np.stack([f[key] for f in frames]).astype(np.float32))[None]
         return {k: v.to(self.device, non_blocking=True) for k, v in obs.items()}
 
-    def act(self, frame: dict[str, np.ndarray]) -> np.ndarray:
+    def observe(self, frame: dict[str, np.ndarray]) -> None:
+        """Append a frame to the history without running the policy."""
         check_frame(frame)
         self.history.append(frame)
+
+    def act(self, frame: dict[str, np.ndarray]) -> np.ndarray:
+        """Append ``frame`` and return the policy's next (n_action_steps, 10) actions."""
+        self.observe(frame)
         with torch.inference_mode():
             action = self.policy.predict_action(self.observation())
         return action[0].float().cpu().numpy()

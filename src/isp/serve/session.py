@@ -9,7 +9,7 @@ import numpy as np
 import torch
 
 from isp.data.camera import CameraPipeline
-from isp.policies.agent import PolicyAgent, check_frame
+from isp.policies.agent import PolicyAgent
 from isp.policies.base import OBS_KEYS, Policy
 
 FLOAT_DTYPES = (np.dtype(np.float32), np.dtype(np.float64))
@@ -51,11 +51,6 @@ class SeededAgent(PolicyAgent):
         """Clear the history; sample with ``seed``, else the bound episode seed, else unseeded."""
         super().reset()
         self.seed(self.episode_seed if seed is None else seed)
-
-    def observe(self, frame: dict[str, np.ndarray]) -> None:
-        """Append a frame to the history without running the policy."""
-        check_frame(frame)
-        self.history.append(frame)
 
     def act(self, frame: dict[str, np.ndarray]) -> np.ndarray:
         if self.generator is None:

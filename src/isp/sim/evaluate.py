@@ -3,7 +3,8 @@
 The agent comes from ``agent_factory``, a picklable zero-argument callable (it is called once in
 every worker, which is where a policy gets loaded): an object with the ``isp.policies.agent.Agent``
 protocol, ``reset()`` per episode and ``act(frame) -> (k, 10)`` absolute actions, which are executed
-in order before the agent is asked again. An episode ends at success or at the task's horizon; its
+in order before the agent is asked again; the frames in between go to the agent's optional
+``observe(frame)``, so its observation history holds consecutive steps. An episode ends at success or at the task's horizon; its
 score is the maximum reward (1 = success with the sparse rewards used here). This module never
 imports a policy or torch model: the factory brings them.
 
@@ -93,15 +94,18 @@ def run_episode(env, agent, seed: int, video_dir: str | os.PathLike | None = Non
             chunk = chunk[None]
         if chunk.ndim != 2 or chunk.shape[1] != 10 or chunk.shape[0] < 1:
             raise ValueError(f"agent.act returned shape {chunk.shape}; expected (k, 10) absolute actions")
-        for action in chunk:
+        observe = getattr(agent, "observe", None)
+        for index, action in enumerate(chunk):
             frame, reward, done, info = env.step(action)
             steps += 1
             max_reward = max(max_reward, reward)
             success = info["success"]
             if frames is not None:
                 frames.append(frame["image"])
-            if done:
+            if done or success or steps >= env.horizon:
                 break
+            if observe is not None and index < len(chunk) - 1:
+                observe(frame)  # intermediate frames keep the agent's history at consecutive steps
     video = None
     if frames is not None:
         video = str(Path(video_dir) / f"{env.task}_seed{seed}.mp4")
