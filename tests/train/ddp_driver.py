@@ -9,8 +9,8 @@ import sys
 from pathlib import Path
 
 import safetensors.torch
-
 import trainhelpers  # noqa: F401  (registers tiny_diffusion)
+
 from isp.train.cli_train import add_arguments, config_from_args
 from isp.train.trainer import Trainer
 

@@ -7,10 +7,10 @@ import json
 from pathlib import Path
 
 import pytest
-
 import trainhelpers  # noqa: F401  (registers tiny_diffusion)
-from isp.cli import main
 from trainhelpers import make_dataset
+
+from isp.cli import main
 
 FAST = ["train.rollout_every=0", "train.epochs=1", "train.batch_size=8", "train.num_workers=0", "train.progress=false",
         "data.val_fraction=0.2"]

@@ -9,7 +9,6 @@ import sys
 import pytest
 import safetensors.torch
 import torch
-
 from trainhelpers import HERE, cli_env, make_dataset
 
 
@@ -24,7 +23,7 @@ def test_two_gloo_processes_end_with_identical_weights(tmp_path):
         "train.rollout_every=0", "train.epochs=2", "train.batch_size=8", "train.num_workers=0", "train.progress=false",
         "train.lr=3e-3", "train.lr_warmup_steps=2", "data.val_fraction=0.2", "train.log_every=2",
     ]
-    done = subprocess.run(cmd, env=cli_env(), capture_output=True, text=True, timeout=180)
+    done = subprocess.run(cmd, env=cli_env(), capture_output=True, text=True, timeout=180, check=False)
     assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-3000:]
     assert "data-parallel over 2 processes; global batch 8 = 2 x 4" in done.stdout
 

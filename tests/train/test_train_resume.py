@@ -10,7 +10,6 @@ import time
 import pytest
 import safetensors.torch
 import torch
-
 from trainhelpers import cli_command, cli_env, make_dataset, run_cli
 
 EPOCHS = 12

@@ -9,12 +9,19 @@ import random
 import numpy as np
 import pytest
 import torch
-
 import trainhelpers  # noqa: F401  (registers tiny_diffusion)
+
 from isp.errors import CheckpointError, ConfigError
 from isp.policies.config import PolicyConfig
 from isp.train.checkpoints import TopK
-from isp.train.config import RunConfig, TrainConfig, build_run_config, resolve_epochs, resolve_rollout_every, split_overrides
+from isp.train.config import (
+    RunConfig,
+    TrainConfig,
+    build_run_config,
+    resolve_epochs,
+    resolve_rollout_every,
+    split_overrides,
+)
 from isp.train.state import load_state, rng_state, save_state, set_rng_state
 
 

@@ -14,6 +14,7 @@ import os
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any, ClassVar
 
 import torch
 from torch import nn
@@ -28,7 +29,7 @@ REPO = HERE.parents[1]
 
 @dataclasses.dataclass
 class TinyDiffusionConfig(DiffusionConfig):
-    presets = {"tiny": {}}
+    presets: ClassVar[dict[str, dict[str, Any]]] = {"tiny": {}}
     hidden: int = 32
     n_obs_steps: int = 2
     horizon: int = 8
@@ -82,4 +83,4 @@ def cli_command(*args: str) -> list[str]:
 
 
 def run_cli(*args: str, timeout: float = 120) -> subprocess.CompletedProcess:
-    return subprocess.run(cli_command(*args), env=cli_env(), capture_output=True, text=True, timeout=timeout)
+    return subprocess.run(cli_command(*args), env=cli_env(), capture_output=True, text=True, timeout=timeout, check=False)

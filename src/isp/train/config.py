@@ -22,7 +22,12 @@ from typing import Any
 from isp.data.config import DataConfig
 from isp.errors import ConfigError
 from isp.policies.base import policy_class
-from isp.policies.config import PolicyConfig, build_config, config_from_dict, field_types
+from isp.policies.config import (
+    PolicyConfig,
+    build_config,
+    config_from_dict,
+    field_types,
+)
 
 RUN_FORMAT = 1
 SCOPES = ("policy", "data", "train")
@@ -150,7 +155,7 @@ class RunConfig:
         return json.dumps(self.to_dict(), indent=2, sort_keys=True)
 
     @classmethod
-    def from_dict(cls, payload: dict[str, Any], source: str = "config") -> "RunConfig":
+    def from_dict(cls, payload: dict[str, Any], source: str = "config") -> RunConfig:
         try:
             if payload.get("format") != RUN_FORMAT:
                 raise ConfigError(f"{source}: run-config format {payload.get('format')!r}, this version reads {RUN_FORMAT}")
@@ -164,7 +169,7 @@ class RunConfig:
             raise ConfigError(f"{source}: {exc}") from None
         return cls(policy=name, preset=payload.get("preset"), policy_config=policy_cfg, data=data, train=train)
 
-    def differences(self, other: "RunConfig", ignore_runtime: bool = True) -> list[str]:
+    def differences(self, other: RunConfig, ignore_runtime: bool = True) -> list[str]:
         """``scope.key: a != b`` for every field that differs (runtime-only keys skipped)."""
         a, b = self.to_dict(), other.to_dict()
         out = []

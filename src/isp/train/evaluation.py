@@ -10,13 +10,14 @@ from __future__ import annotations
 import json
 import os
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import torch
 
-from isp.errors import CheckpointError
+from isp.errors import CheckpointError, ConfigError
 from isp.policies.agent import PolicyAgent
 from isp.policies.base import Policy, load_policy, read_checkpoint
 
@@ -67,7 +68,7 @@ def eval_env_kwargs(dataset_path: str | os.PathLike | None, task: str) -> dict[s
         return {}
     try:
         kwargs = env_kwargs_from_args(env_args)
-    except Exception:  # a file from another simulator set-up: keep the defaults
+    except (ConfigError, KeyError, TypeError, ValueError):  # env_args of another set-up: keep the defaults
         return {}
     if kwargs.get("task") != task:
         return {"image_size": kwargs["image_size"]} if "image_size" in kwargs else {}

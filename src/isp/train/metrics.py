@@ -51,7 +51,7 @@ class MetricsLogger:
         from torch.utils.tensorboard import SummaryWriter
 
         self.run_dir = Path(run_dir)
-        self._file = open(self.run_dir / METRICS_FILE, "a", encoding="utf-8")
+        self._file = open(self.run_dir / METRICS_FILE, "a", encoding="utf-8")  # noqa: SIM115 - open for the run, closed in close()
         self._tb = SummaryWriter(str(self.run_dir / TENSORBOARD_DIR), purge_step=resume_step)
         self._wandb = None
         if wandb:

@@ -112,8 +112,8 @@ def write_report(run_dir: str | Path, status: str = "running", extra: dict[str, 
     if evals:
         best = max(evals, key=lambda r: (r["eval/success_rate"], -r["epoch"]))
         lines += [
-            f"Best success rate {100 * best['eval/success_rate']:.1f}% at epoch {best['epoch'] + 1} "
-            f"(task `{best['task']}`, {best['episodes']} episodes, seeds from {best['seed']}).",
+            (f"Best success rate {100 * best['eval/success_rate']:.1f}% at epoch {best['epoch'] + 1} "
+             f"(task `{best['task']}`, {best['episodes']} episodes, seeds from {best['seed']})."),
             "",
             "| epoch | step | success | episodes | mean episode length | videos |",
             "|---|---|---|---|---|---|",

@@ -137,7 +137,7 @@ def load_state(directory: str | Path, map_location: str | torch.device = "cpu") 
         raise CheckpointError(f"{json_path}: corrupted training state ({type(exc).__name__}: {exc})") from None
     try:
         tensors = safetensors.torch.load_file(str(tensor_path), device=str(map_location))
-    except Exception as exc:  # safetensors raises several types for truncated or garbled files
+    except Exception as exc:  # noqa: BLE001 - safetensors raises several types for truncated or garbled files
         raise CheckpointError(f"{tensor_path}: corrupted tensors file ({exc})") from None
     try:
         return unflatten_state(skeleton, tensors)

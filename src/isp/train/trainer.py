@@ -17,9 +17,10 @@ import math
 import os
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import torch
 from torch import nn
@@ -34,7 +35,13 @@ from isp.train.checkpoints import LATEST, TopK, write_checkpoint
 from isp.train.config import RunConfig, resolve_epochs, resolve_rollout_every
 from isp.train.metrics import MetricsLogger, truncate_metrics
 from isp.train.report import format_duration, write_report
-from isp.train.rundir import CHECKPOINTS, CONFIG_FILE, check_new_run_dir, latest_checkpoint, start_run_dir
+from isp.train.rundir import (
+    CHECKPOINTS,
+    CONFIG_FILE,
+    check_new_run_dir,
+    latest_checkpoint,
+    start_run_dir,
+)
 from isp.train.state import load_state, rng_state, set_rng_state
 
 EVAL_SNAPSHOT = ".eval-policy"
@@ -354,14 +361,19 @@ class Trainer:
         """Rollouts of the EMA policy in the simulator (rank 0) after epoch ``epoch_label`` (1-based); the others wait."""
         result = None
         if self.ctx.is_main:
-            from isp.train.evaluation import LoadedAgentFactory, evaluate_agent, evaluate_checkpoint
+            from isp.train.evaluation import (
+                LoadedAgentFactory,
+                evaluate_agent,
+                evaluate_checkpoint,
+            )
 
             tc = self.train_cfg
-            common = dict(
-                task=self.eval_task, episodes=tc.n_eval_episodes, seed=tc.eval_seed, workers=tc.eval_workers,
-                videos=tc.eval_videos, video_dir=self.run_dir / "videos" / f"epoch{epoch_label:05d}", device=str(self.device),
-                env_kwargs=self.eval_env, echo=self.say, video_root=self.run_dir, progress=False,
-            )
+            common: dict[str, Any] = {
+                "task": self.eval_task, "episodes": tc.n_eval_episodes, "seed": tc.eval_seed, "workers": tc.eval_workers,
+                "videos": tc.eval_videos, "video_dir": self.run_dir / "videos" / f"epoch{epoch_label:05d}",
+                "device": str(self.device), "env_kwargs": self.eval_env, "echo": self.say, "video_root": self.run_dir,
+                "progress": False,
+            }
             saved = rng_state()
             try:
                 if tc.eval_workers > 1:  # the workers load the EMA weights from a snapshot
@@ -379,7 +391,7 @@ class Trainer:
     # ----- the loop -------------------------------------------------------------------------------
     def run(self) -> TrainResult:
         self._t0 = time.perf_counter()
-        self.device = dist_utils.resolve_device(self.train_cfg.device, int(os.environ.get("LOCAL_RANK", 0)))
+        self.device = dist_utils.resolve_device(self.train_cfg.device, int(os.environ.get("LOCAL_RANK", "0")))
         self.ctx = dist_utils.setup(self.device)
         try:
             return self._run()
