@@ -28,8 +28,8 @@ IMAGE_SIZE = 48
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", default="runs/quickstart", help="output directory (default runs/quickstart)")
     parser.add_argument("--demos", type=int, default=20, help="scripted-expert demos to generate (default 20)")
-    parser.add_argument("--minutes", type=float, default=4.0, help="training time budget in minutes (default 4)")
-    parser.add_argument("--episodes", type=int, default=6, help="evaluation episodes (default 6)")
+    parser.add_argument("--minutes", type=float, default=5.0, help="training time budget in minutes (default 5)")
+    parser.add_argument("--episodes", type=int, default=10, help="evaluation episodes (default 10)")
     parser.add_argument("--workers", type=int, default=2, help="simulator worker processes (default 2)")
     parser.add_argument("--device", default="cpu", help="torch device (default cpu)")
 
