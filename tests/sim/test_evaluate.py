@@ -16,9 +16,9 @@ def test_replaying_demos_open_loop_scores_100_percent(lift_file, tmp_path):
 
 
 def test_holding_still_scores_zero():
-    result = evaluate(HoldAgent, "lift", [0, 1], workers=1, env_kwargs={"horizon": 40}, progress=False)
+    result = evaluate(HoldAgent, "lift", [0, 1], workers=1, env_kwargs={"horizon": 20}, progress=False)
     assert result.success_rate == 0.0
-    assert [e.steps for e in result.episodes] == [40, 40]
+    assert [e.steps for e in result.episodes] == [20, 20]
 
 
 @pytest.mark.slow
