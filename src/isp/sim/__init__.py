@@ -25,7 +25,7 @@ _EXPORTS = {
     "convert_to_absolute": "isp.sim.convert",
 }
 
-__all__ = sorted(_EXPORTS)
+__all__ = list(_EXPORTS)
 
 
 def __getattr__(name: str) -> Any:

@@ -27,11 +27,11 @@ from typing import Any
 os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
 
-import mujoco  # noqa: E402
-import numpy as np  # noqa: E402
+import mujoco
+import numpy as np
 
-from isp.errors import ConfigError  # noqa: E402
-from isp.geometry.rotations import (  # noqa: E402
+from isp.errors import ConfigError
+from isp.geometry.rotations import (
     matrix_to_rot6d,
     matrix_to_rotvec,
     rot6d_to_matrix,
@@ -51,7 +51,7 @@ def _import_robosuite():
     """Import robosuite quietly, with upright (OpenCV-convention) images, and register our tasks."""
     logging.getLogger("robosuite_logs").setLevel(logging.ERROR)
     import robosuite
-    import robosuite.macros as macros
+    from robosuite import macros
 
     macros.IMAGE_CONVENTION = "opencv"
     logging.getLogger("robosuite_logs").setLevel(logging.ERROR)
@@ -243,7 +243,7 @@ class SimEnv:
         except Exception:  # pragma: no cover - best effort at interpreter shutdown
             pass
 
-    def __enter__(self) -> "SimEnv":
+    def __enter__(self) -> SimEnv:
         return self
 
     def __exit__(self, *exc) -> None:
@@ -367,16 +367,16 @@ def make_env_from_args(env_args: dict[str, Any] | str, **overrides: Any) -> SimE
 
 
 __all__ = [
-    "SimEnv",
-    "make_env",
-    "make_env_from_args",
-    "env_kwargs_from_args",
-    "to_env_action",
-    "from_env_action",
-    "pose_to_action",
-    "absolute_controller_config",
-    "robosuite_kwargs",
-    "env_args_for",
     "CAMERA",
     "IMAGE_KEY",
+    "SimEnv",
+    "absolute_controller_config",
+    "env_args_for",
+    "env_kwargs_from_args",
+    "from_env_action",
+    "make_env",
+    "make_env_from_args",
+    "pose_to_action",
+    "robosuite_kwargs",
+    "to_env_action",
 ]

@@ -21,7 +21,10 @@ from robosuite.environments.manipulation.stack import Stack
 from robosuite.models.objects import BoxObject
 from robosuite.utils.mjcf_utils import CustomMaterial
 from robosuite.utils.observables import Observable, sensor
-from robosuite.utils.placement_samplers import SequentialCompositeSampler, UniformRandomSampler
+from robosuite.utils.placement_samplers import (
+    SequentialCompositeSampler,
+    UniformRandomSampler,
+)
 from robosuite.utils.transform_utils import convert_quat
 
 from isp.errors import ConfigError
@@ -44,7 +47,7 @@ def _cube_sampler(half_range: float, rotation: tuple[float, float], z_offset: fl
     )
 
 
-class Stack_D1(Stack):  # noqa: N801 (MimicGen's class name)
+class Stack_D1(Stack):
     """Stack (red cube A on green cube B), both cubes uniform in +-0.20 m with any z-rotation."""
 
     def __init__(self, **kwargs: Any):
@@ -61,7 +64,7 @@ class Stack_D1(Stack):  # noqa: N801 (MimicGen's class name)
         return (not grasping) and self._check_cubeA_lifted() and self.check_contact(self.cubeA, self.cubeB)
 
 
-class StackThree_D1(Stack_D1):  # noqa: N801
+class StackThree_D1(Stack_D1):
     """Stack A (red, 2 cm) on B (green, 2.5 cm), then C (blue, 2 cm) on A; all three in +-0.20 m."""
 
     def _load_model(self) -> None:
@@ -112,7 +115,7 @@ class StackThree_D1(Stack_D1):  # noqa: N801
         return bool(a_ok and c_ok)
 
 
-class Square_D2(NutAssemblySquare):  # noqa: N801
+class Square_D2(NutAssemblySquare):
     """Square nut onto its peg; nut uniform in +-0.25 m (any z-rotation), the peg uniform in +-0.25 m
     with z-rotation in [0, pi/2], re-drawn at every reset; the round peg is moved out of the scene.
 
@@ -190,7 +193,7 @@ class Square_D2(NutAssemblySquare):  # noqa: N801
         self.sim.forward()
 
 
-class PickPlace_D0(PickPlace):  # noqa: N801
+class PickPlace_D0(PickPlace):
     """PickPlace with all four objects, each z-rotated in [0, pi/2] at the start (MimicGen D0)."""
 
     def __init__(self, **kwargs: Any):

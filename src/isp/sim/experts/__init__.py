@@ -30,4 +30,4 @@ def make_expert(env: SimEnv) -> WaypointExpert:
     return EXPERTS[env.task](env)
 
 
-__all__ = ["EXPERTS", "make_expert", "WaypointExpert"]
+__all__ = ["EXPERTS", "WaypointExpert", "make_expert"]

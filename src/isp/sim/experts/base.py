@@ -15,8 +15,8 @@ fingers along world y; ``down(yaw) = Rz(yaw) @ R_DOWN``.
 from __future__ import annotations
 
 from collections import deque
+from collections.abc import Iterator
 from dataclasses import dataclass
-from typing import Iterator
 
 import numpy as np
 

@@ -7,7 +7,7 @@ the gripper's current yaw, so the wrist never turns more than 45 (or 90) degrees
 
 from __future__ import annotations
 
-from typing import Callable, Iterator
+from collections.abc import Callable, Iterator
 
 import numpy as np
 
@@ -20,7 +20,6 @@ from isp.sim.experts.base import (
     down,
     gripper_yaw,
     rot_z,
-    wrap,
     yaw_of,
 )
 
@@ -337,7 +336,7 @@ class PickPlaceExpert(PrimitiveExpert):
             name = max(todo, key=lambda n: self.corners(n)[:, 2].max())
             tries[name] += 1
             index = names.index(name)
-            yield from self.grasp(lambda: self.locate(name), approach=0.06)
+            yield from self.grasp(lambda name=name: self.locate(name), approach=0.06)
             if not self.holding():
                 continue
             obj = self._object(name)
