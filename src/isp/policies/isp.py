@@ -22,6 +22,27 @@ SO(3) conv (64 -> 128), so the fusing conv does not compose two linear maps.
 
 The observation is encoded once per ``predict_action`` (``encode_obs`` returns the sampled
 condition), whatever the number of denoising steps.
+
+Ablations (paper Table 3 and Appendix G) are switches on :class:`IspConfig`; the defaults are the
+full method (see its docstring for the recipes of the paper's rows):
+
+* ``sphere=False``: no projection and no spherical convolutions. The CNN's feature map
+  (N, C, s, s) is flattened and an MLP gives an invariant vector f (N, c3); it enters the fusing
+  SO(3) conv as degree-0 coefficients (a constant function on SO(3)), so after sampling the
+  condition is ``A f + Conv(proprio)(s)``, i.e. [f shared by all s, proprio sampled on S] through an
+  equivariant linear map, as EquiDiff builds it. H-equivariance stays exact.
+* ``image_encoder="resnet"``: a plain ResNet-18 (GroupNorm, :mod:`isp.nn.resnet`) and a 1x1 conv
+  give the feature map instead of the C8 CNN (projection, correction and spherical convs kept).
+  H-equivariance stays exact; the roll invariance of Proposition 2 is lost.
+* ``equivariant_unet=False``: a standard ConditionalUnet1D on the raw 10-D normalised noisy action,
+  conditioned on the fused SO(3) Fourier coefficients (N, obs_channels, so3_dim), flattened and
+  mapped per observation step by one linear layer to obs_channels. Not equivariant.
+* ``rotation_correction=False`` with ``action_frame="gripper"`` (Appendix G, delta control): the
+  sphere coefficients stay in the camera frame (no D(R_x)), proprioception is taken in the current
+  gripper frame ``(R_x^T (p_t - p_x), R_x^T R_t)`` and the action chunk is predicted in it,
+  ``(R_x^T (p - p_x), R_x^T R, gripper)`` (positions in normalised units), and turned back into
+  world actions in ``predict_action``. The network then sees nothing that a world rotation
+  changes: the prediction is invariant and ``predict_action`` is equivariant to every g in SO(3).
 """
 
 from __future__ import annotations
@@ -32,11 +53,17 @@ from typing import Any, ClassVar
 import torch
 from torch import nn
 
+import torch.nn.functional as F
+
 from isp.errors import ConfigError
+from isp.geometry.actions import ACTION_DIM, rotate_action
 from isp.geometry.groups import orbit_set, so3_orbit_grid, spread_offsets, symmetry_group
+from isp.geometry.harmonics import so3_dim
 from isp.geometry.rotations import quat_to_matrix
 from isp.nn.group_sampling import FrameDecoder, GroupSampler, IrrepsToSO3
-from isp.nn.sphere import ImageToSphereEncoder
+from isp.nn.image_encoder import C8ImageEncoder
+from isp.nn.resnet import ResNet18Backbone
+from isp.nn.sphere import HarmonicTransform, ImageToSphereEncoder, OrthographicProjection, equivariance_correction
 from isp.nn.spherical_conv import ACTIVATIONS, S2Conv, SO3Activation, SO3Conv
 from isp.nn.unet1d import ConditionalUnet1D
 from isp.policies.base import register_policy
@@ -56,7 +83,19 @@ _TINY: dict[str, Any] = {
     "activation_grid_points": 600,
     "down_dims": (8, 16),
     "step_embed_dim": 16,
+    "resnet_width": 8,
 }
+
+IMAGE_ENCODERS = ("c8", "resnet")
+ACTION_FRAMES = ("world", "gripper")
+# the paper's ablation rows as overrides (Table 3 on isp_so3, Appendix G on isp_so2); also presets
+ABLATIONS: dict[str, dict[str, Any]] = {
+    "no_sphere": {"sphere": False},
+    "no_equivariant_encoder": {"image_encoder": "resnet"},
+    "no_equivariant_unet": {"equivariant_unet": False},
+    "delta": {"rotation_correction": False, "action_frame": "gripper"},
+}
+_PRESETS: dict[str, dict[str, Any]] = {"tiny": _TINY, **ABLATIONS}
 
 
 @dataclasses.dataclass
@@ -78,9 +117,25 @@ class IspConfig(DiffusionConfig):
         activation: "relu" or "silu", the pointwise SO(3) nonlinearity.
         activation_grid_points: size of the SO(3) activation grid (rounded up to whole H-orbits).
         down_dims, kernel_size, n_groups, step_embed_dim: the ConditionalUnet1D.
+
+    Ablation switches (module docstring; defaults = the full method):
+        sphere: False = flat invariant image features instead of projection + spherical convs.
+        image_encoder: "c8" (equivariant) or "resnet" (plain ResNet-18 feature map).
+        resnet_width: first-stage channels of that ResNet-18 (64 = the standard one).
+        equivariant_unet: False = a standard ConditionalUnet1D on the raw 10-D action.
+        rotation_correction: False = camera-frame sphere signal and gripper-frame proprioception.
+        action_frame: "world" (absolute actions) or "gripper" (the chunk relative to the current
+            gripper pose); rotation_correction=False needs "gripper".
+
+    The paper's rows (``isp train`` overrides, or ``preset=`` one of :data:`ABLATIONS`' names at the
+    paper's sizes; combine with "tiny" through overrides):
+        Table 3, no Sphere:   isp_so3 sphere=false                   (preset "no_sphere")
+        Table 3, no EquiEnc:  isp_so3 image_encoder=resnet           (preset "no_equivariant_encoder")
+        Table 3, no EquiU:    isp_so3 equivariant_unet=false         (preset "no_equivariant_unet")
+        App. G, delta:        isp_so2 rotation_correction=false action_frame=gripper  (preset "delta")
     """
 
-    presets: ClassVar[dict[str, dict[str, Any]]] = {"tiny": _TINY}
+    presets: ClassVar[dict[str, dict[str, Any]]] = _PRESETS
 
     group: str = "I60"
     sampling_offsets: int = 1
@@ -100,6 +155,12 @@ class IspConfig(DiffusionConfig):
     kernel_size: int = 5
     n_groups: int = 8
     step_embed_dim: int = 128
+    sphere: bool = True
+    image_encoder: str = "c8"
+    resnet_width: int = 64
+    equivariant_unet: bool = True
+    rotation_correction: bool = True
+    action_frame: str = "world"
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -115,13 +176,25 @@ class IspConfig(DiffusionConfig):
             raise ConfigError(f"sampling_offsets and lmax must be >= 1, got {self.sampling_offsets} and {self.lmax}")
         if self.horizon % 2 ** (len(self.down_dims) - 1):
             raise ConfigError(f"horizon {self.horizon} must be divisible by 2^(len(down_dims) - 1) = {2 ** (len(self.down_dims) - 1)}")
+        if self.image_encoder not in IMAGE_ENCODERS:
+            raise ConfigError(f"config key 'image_encoder': {self.image_encoder!r} is not one of {', '.join(IMAGE_ENCODERS)}")
+        if self.action_frame not in ACTION_FRAMES:
+            raise ConfigError(f"config key 'action_frame': {self.action_frame!r} is not one of {', '.join(ACTION_FRAMES)}")
+        if not self.rotation_correction and self.action_frame != "gripper":
+            raise ConfigError("config key 'rotation_correction': false encodes the observation in the gripper frame, "
+                              "so the actions must be too (set action_frame=gripper)")
+
+    @property
+    def is_equivariant(self) -> bool:
+        """Whether the denoiser is H-equivariant in the world frame (no ablation that breaks it)."""
+        return self.equivariant_unet and self.rotation_correction and self.action_frame == "world"
 
 
 @dataclasses.dataclass
 class IspSO3Config(IspConfig):
     """ISP-SO(3): H = I60, two observation steps."""
 
-    presets: ClassVar[dict[str, dict[str, Any]]] = {"tiny": _TINY}
+    presets: ClassVar[dict[str, dict[str, Any]]] = _PRESETS
     group: str = "I60"
     n_obs_steps: int = 2
 
@@ -130,9 +203,66 @@ class IspSO3Config(IspConfig):
 class IspSO2Config(IspConfig):
     """ISP-SO(2): H = C8 about world z, one observation step."""
 
-    presets: ClassVar[dict[str, dict[str, Any]]] = {"tiny": _TINY}
+    presets: ClassVar[dict[str, dict[str, Any]]] = _PRESETS
     group: str = "C8"
     n_obs_steps: int = 1
+
+
+class ResNetFeatureMap(nn.Module):
+    """(N, C_in, S, S) -> (N, out_channels, s, s): plain ResNet-18 (GroupNorm, :mod:`isp.nn.resnet`),
+    1x1 conv, ReLU. Not equivariant to image rolls; ``s`` is the backbone's map side (3 for 76 px)."""
+
+    def __init__(self, image_shape: tuple[int, int, int], out_channels: int, width: int = 64):
+        super().__init__()
+        self.backbone = ResNet18Backbone(width, in_channels=image_shape[0])
+        self.head = nn.Conv2d(self.backbone.out_channels, out_channels, 1)
+        with torch.no_grad():
+            self.map_size = int(self.backbone(torch.zeros(1, *image_shape)).shape[-1])
+
+    def forward(self, images: torch.Tensor) -> torch.Tensor:
+        return F.relu(self.head(self.backbone(images)))
+
+
+class ResNetSphereEncoder(nn.Module):
+    """:class:`~isp.nn.sphere.ImageToSphereEncoder` with a :class:`ResNetFeatureMap` in place of the C8 CNN
+    (the same projection, harmonic transform and correction, the same methods and shapes)."""
+
+    def __init__(self, image_shape: tuple[int, int, int], out_channels: int, width: int, nside: int, lmax: int,
+                 sigma: float):
+        super().__init__()
+        self.lmax = lmax
+        self.cnn = ResNetFeatureMap(image_shape, out_channels, width)
+        self.projection = OrthographicProjection(self.cnn.map_size, nside, sigma)
+        self.harmonics = HarmonicTransform(self.projection.points, lmax)
+
+    def camera_coefficients(self, images: torch.Tensor) -> torch.Tensor:
+        """(N, 3, S, S) -> (N, C, (lmax+1)^2) uncorrected coefficients (camera frame)."""
+        return self.harmonics(F.relu(self.projection(self.cnn(images))))
+
+    def correct(self, coefficients: torch.Tensor, rotations: torch.Tensor) -> torch.Tensor:
+        return equivariance_correction(coefficients, rotations, self.lmax)
+
+    def forward(self, images: torch.Tensor, rotations: torch.Tensor) -> torch.Tensor:
+        """(N, 3, S, S), hand orientations (N, 3, 3) -> (N, C, (lmax+1)^2) world-frame coefficients."""
+        return self.correct(self.camera_coefficients(images), rotations)
+
+
+class FlatImageEncoder(nn.Module):
+    """(N, 3, S, S) -> (N, channels) invariant features: a CNN's (N, C, s, s) map, flattened, then
+    Linear -> ReLU -> Linear (the "no sphere" ablation)."""
+
+    def __init__(self, cnn: nn.Module, cnn_channels: int, map_size: int, channels: int):
+        super().__init__()
+        self.cnn = cnn
+        self.mlp = nn.Sequential(nn.Linear(cnn_channels * map_size**2, channels), nn.ReLU(), nn.Linear(channels, channels))
+
+    def forward(self, images: torch.Tensor) -> torch.Tensor:
+        return self.mlp(self.cnn(images).flatten(1))
+
+
+def _translate(action: torch.Tensor, offset: torch.Tensor) -> torch.Tensor:
+    """(..., 10) actions with ``offset`` (..., 3) added to the positions."""
+    return torch.cat([action[..., :3] + offset, action[..., 3:]], -1)
 
 
 class IspPolicy(DiffusionPolicyBase):
@@ -153,46 +283,92 @@ class IspPolicy(DiffusionPolicyBase):
             return SO3Activation(L, L, grid, c.activation)
 
         # observation encoder
-        self.sphere_encoder = ImageToSphereEncoder(
-            c.image_shape, c.encoder_channels, c.encoder_out_channels, c.sphere_nside, L, c.projection_sigma
-        )
         c1, c2, c3 = c.sphere_channels
-        self.image_branch = nn.Sequential(
-            S2Conv(c.encoder_out_channels, c1, L), act(),
-            SO3Conv(c1, c2, L), act(),
-            SO3Conv(c2, c3, L), act(),
-        )
+        if c.sphere:
+            if c.image_encoder == "c8":
+                self.sphere_encoder = ImageToSphereEncoder(
+                    c.image_shape, c.encoder_channels, c.encoder_out_channels, c.sphere_nside, L, c.projection_sigma
+                )
+            else:
+                self.sphere_encoder = ResNetSphereEncoder(
+                    c.image_shape, c.encoder_out_channels, c.resnet_width, c.sphere_nside, L, c.projection_sigma
+                )
+            self.image_branch = nn.Sequential(
+                S2Conv(c.encoder_out_channels, c1, L), act(),
+                SO3Conv(c1, c2, L), act(),
+                SO3Conv(c2, c3, L), act(),
+            )
+        else:
+            if c.image_encoder == "c8":
+                cnn = C8ImageEncoder(c.encoder_channels, c.encoder_out_channels, in_channels=c.image_shape[0])
+                map_size = C8ImageEncoder.output_size(c.image_shape[1])
+            else:
+                cnn = ResNetFeatureMap(c.image_shape, c.encoder_out_channels, c.resnet_width)
+                map_size = cnn.map_size
+            self.flat_encoder = FlatImageEncoder(cnn, c.encoder_out_channels, map_size, c3)
         self.proprio_embedding = IrrepsToSO3(2, 3, c.proprio_channels, L, grid, c.activation)
         self.fuse = SO3Conv(c3 + c.proprio_channels, c.obs_channels, L)
-        # noisy action embedding
-        self.action_embedding = IrrepsToSO3(1, 3, c.action_embed_channels, L, grid, c.activation)
-        self.action_conv = SO3Conv(c.action_embed_channels, c.action_channels, L)
-        self.sampler = GroupSampler(S, L)
-        # group-shared temporal U-Net, head and equivariant decoder
-        self.unet = ConditionalUnet1D(
-            c.action_channels, c.obs_channels * c.n_obs_steps, c.down_dims, c.kernel_size, c.n_groups, c.step_embed_dim
-        )
-        self.head = nn.Linear(c.action_channels, 1 + 3 * 3)
-        self.decoder = FrameDecoder(S, 1, 3)
+        if c.equivariant_unet:
+            # noisy action embedding
+            self.action_embedding = IrrepsToSO3(1, 3, c.action_embed_channels, L, grid, c.activation)
+            self.action_conv = SO3Conv(c.action_embed_channels, c.action_channels, L)
+            self.sampler = GroupSampler(S, L)
+            # group-shared temporal U-Net, head and equivariant decoder
+            self.unet = ConditionalUnet1D(
+                c.action_channels, c.obs_channels * c.n_obs_steps, c.down_dims, c.kernel_size, c.n_groups, c.step_embed_dim
+            )
+            self.head = nn.Linear(c.action_channels, 1 + 3 * 3)
+            self.decoder = FrameDecoder(S, 1, 3)
+        else:
+            # per observation step: flattened Fourier coefficients -> obs_channels
+            self.flat_condition = nn.Linear(c.obs_channels * so3_dim(L), c.obs_channels)
+            self.unet = ConditionalUnet1D(
+                ACTION_DIM, c.obs_channels * c.n_obs_steps, c.down_dims, c.kernel_size, c.n_groups, c.step_embed_dim
+            )
 
     def symmetry_group(self) -> torch.Tensor:
-        """(|H|, 3, 3) float64: I60 for isp_so3, C8 about world z for isp_so2."""
+        """(|H|, 3, 3) float64: I60 for isp_so3, C8 about world z for isp_so2; the identity alone for
+        the ablations that are not world-frame equivariant (``config.is_equivariant`` false)."""
+        if not self.config.is_equivariant:
+            return super().symmetry_group()
         return symmetry_group(self.config.group)
 
     def encode_obs(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
-        """Normalised, checked obs -> condition (B, |S|, obs_channels * T) sampled on S."""
+        """Normalised, checked obs -> condition: (B, |S|, obs_channels * T) sampled on S, or
+        (B, obs_channels * T) when ``equivariant_unet`` is off."""
         image = obs["image"]
         B, T = image.shape[:2]
         R = quat_to_matrix(obs["eef_quat"]).flatten(0, 1)  # (N, 3, 3)
-        x = self.image_branch(self.sphere_encoder(image.flatten(0, 1), R))  # (N, c3, so3_dim)
-        vectors = torch.stack([obs["eef_pos"].flatten(0, 1), R[..., 0], R[..., 1]], -2)  # (N, 3, 3)
-        p = self.proprio_embedding(obs["gripper_qpos"].flatten(0, 1), vectors)
-        z = self.fuse(torch.cat([x, p], -2))  # (N, obs_channels, so3_dim)
+        p = obs["eef_pos"].flatten(0, 1)
+        x = self.encode_images(image.flatten(0, 1), R)  # (N, c3, so3_dim)
+        if not self.config.rotation_correction:  # proprioception in the current gripper frame
+            p_x, R_x = (v.repeat_interleave(T, 0) for v in self.current_pose(obs))  # (N, 1, 3), (N, 1, 3, 3)
+            R_xT = R_x[:, 0].transpose(-1, -2)
+            p, R = (R_xT @ (p - p_x[:, 0])[..., None])[..., 0], R_xT @ R
+        vectors = torch.stack([p, R[..., 0], R[..., 1]], -2)  # (N, 3, 3)
+        q = self.proprio_embedding(obs["gripper_qpos"].flatten(0, 1), vectors)
+        z = self.fuse(torch.cat([x, q], -2))  # (N, obs_channels, so3_dim)
+        if not self.config.equivariant_unet:
+            return self.flat_condition(z.flatten(1)).unflatten(0, (B, T)).flatten(1)  # (B, T obs_channels)
         values = self.sampler(z).unflatten(0, (B, T))  # (B, T, |S|, C)
         return values.permute(0, 2, 1, 3).flatten(2)
 
+    def encode_images(self, images: torch.Tensor, rotations: torch.Tensor) -> torch.Tensor:
+        """(N, 3, S, S) and hand orientations (N, 3, 3) -> image signal (N, c3, so3_dim): the spherical
+        branch, or the flat invariant features as degree-0 coefficients when ``sphere`` is off."""
+        if not self.config.sphere:
+            features = self.flat_encoder(images)  # (N, c3)
+            return F.pad(features[..., None], (0, so3_dim(self.config.lmax) - 1))
+        if self.config.rotation_correction:
+            coefficients = self.sphere_encoder(images, rotations)
+        else:
+            coefficients = self.sphere_encoder.camera_coefficients(images)
+        return self.image_branch(coefficients)
+
     def denoise_with_cond(self, cond: torch.Tensor, noisy_action: torch.Tensor, timestep: torch.Tensor) -> torch.Tensor:
         """cond (B, |S|, C T), noisy action (B, horizon, 10), timestep (B,) -> noise (B, horizon, 10)."""
+        if not self.config.equivariant_unet:
+            return self.unet(noisy_action, timestep, cond)
         B, L = noisy_action.shape[:2]
         n = self.n_elements
         vectors = noisy_action[..., :9].unflatten(-1, (3, 3))  # position, column 0, column 1
@@ -205,6 +381,26 @@ class IspPolicy(DiffusionPolicyBase):
         u = self.head(u).unflatten(0, (B, n)).transpose(1, 2)  # (B, L, |S|, 10)
         scalars, vectors = self.decoder(u)  # (B, L, 1), (B, L, 3, 3)
         return torch.cat([vectors.flatten(-2), scalars], -1)
+
+    # ----- the action frame (Appendix G) ----------------------------------------------------
+    @staticmethod
+    def current_pose(obs: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+        """Normalised obs -> position p_x (B, 1, 3) and orientation R_x (B, 1, 3, 3) of the current step."""
+        return obs["eef_pos"][:, -1:], quat_to_matrix(obs["eef_quat"][:, -1:])
+
+    def action_to_model(self, obs: dict[str, torch.Tensor], action: torch.Tensor) -> torch.Tensor:
+        """``action_frame="gripper"``: (p, R, g) -> (R_x^T (p - p_x), R_x^T R, g) in normalised units."""
+        if self.config.action_frame == "world":
+            return action
+        p_x, R_x = self.current_pose(obs)
+        return rotate_action(_translate(action, -p_x), R_x.transpose(-1, -2))
+
+    def action_from_model(self, obs: dict[str, torch.Tensor], action: torch.Tensor) -> torch.Tensor:
+        """Inverse of :meth:`action_to_model`: (p', R', g) -> (p_x + R_x p', R_x R', g)."""
+        if self.config.action_frame == "world":
+            return action
+        p_x, R_x = self.current_pose(obs)
+        return _translate(rotate_action(action, R_x), p_x)
 
 
 @register_policy
@@ -219,4 +415,5 @@ class IspSO2Policy(IspPolicy):
     config_class = IspSO2Config
 
 
-__all__ = ["IspConfig", "IspSO3Config", "IspSO2Config", "IspPolicy", "IspSO3Policy", "IspSO2Policy"]
+__all__ = ["ABLATIONS", "IspConfig", "IspSO3Config", "IspSO2Config", "IspPolicy", "IspSO3Policy", "IspSO2Policy",
+           "ResNetFeatureMap", "ResNetSphereEncoder", "FlatImageEncoder"]
