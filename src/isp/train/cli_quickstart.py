@@ -2,10 +2,11 @@
 
 Nothing is downloaded: the scripted expert of the ``lift`` task writes 20 demonstrations
 (48x48 eye-in-hand images, the tiny preset's 44x44 crop keeps the paper's 76/84 ratio), a tiny
-ISP-SO(2) (``isp_so2``, preset ``tiny``: the full ISP network at small widths; ISP-SO(2) trains
-about 4x faster than ISP-SO(3) on a CPU) trains for a fixed time budget, and the EMA policy is
-evaluated on seeded episodes in 2 simulator workers. Each stage prints what it does and how long it
-took. On a 2-core machine it takes about 8-10 minutes (``--minutes`` sets the training budget).
+ISP-SO(2) (``isp_so2``, preset ``tiny``: the full ISP network at small widths; with 8 group
+elements and one observation step it is cheaper to train than ISP-SO(3), which has 60 and two)
+trains for a fixed time budget, and the EMA policy is evaluated on seeded episodes in 2 simulator
+workers. Each stage prints what it does and how long it took. On a 2-core machine it takes about
+8-10 minutes (``--minutes`` sets the training budget).
 
 Layout: ``OUT/data/lift_<N>demos.hdf5`` and the run directory ``OUT/run`` (see ``isp train``).
 Re-running with the same ``--out`` reuses the demos and refuses to overwrite the run.
