@@ -53,8 +53,6 @@ _POLICY_MODULES: dict[str, str] = {
     "diffusion_policy": "isp.policies.diffusion_policy",
     "equidiff": "isp.policies.equidiff",
     "act": "isp.policies.act",
-    "isp_so3_ablation": "isp.policies.isp_ablations",
-    "isp_so2_ablation": "isp.policies.isp_ablations",
 }
 _REGISTRY: dict[str, type["Policy"]] = {}
 
