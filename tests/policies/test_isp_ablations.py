@@ -26,6 +26,17 @@ def make(name, dtype=torch.float64, **switches):
     return policy
 
 
+def assert_image_matters(policy, obs, generator):
+    """The image path is live: another image changes the prediction (a dead encoder would hide bugs)."""
+    B = obs["eef_pos"].shape[0]
+    noisy = torch.randn(B, policy.config.horizon, 10, generator=generator, dtype=torch.float64)
+    other = {**obs, "image": torch.rand(obs["image"].shape, generator=generator, dtype=torch.float64)}
+    k = torch.full((B,), 10)
+    with torch.no_grad():
+        a, b = policy.denoise(obs, noisy, k), policy.denoise(other, noisy, k)
+    assert (a - b).norm() > 1e-4 * a.norm()
+
+
 def world_obs(config, B, generator, size=48):
     """World-unit float64 observation; images larger than the network's (cropped by the policy)."""
     T = config.n_obs_steps
@@ -91,6 +102,7 @@ def test_ablations_that_keep_equivariance_are_exactly_H_equivariant(ablation):
     H = policy.symmetry_group()
     assert len(H) == 60
     generator = torch.Generator().manual_seed(3)
+    assert_image_matters(policy, world_obs(policy.config, 1, generator, 44), generator)
     in_group = relative_errors(policy, H, generator)
     outside = relative_errors(policy, random_rotations(3, generator), generator)
     print(f"\n{name} {ablation} (float64): in-group max rel. error {in_group.max():.1e} over {len(H)} elements; "
@@ -115,6 +127,7 @@ def test_delta_variant_is_invariant_and_its_actions_rotate_with_the_world(name):
     assert policy.symmetry_group().shape == (1, 3, 3)
     generator = torch.Generator().manual_seed(5)
     obs, action = world_obs(c, 2, generator), world_action(c, 2, generator)
+    assert_image_matters(policy, policy.normalize_obs(obs), generator)
     rotations = [random_rotations(1, generator)[0], rotation_about_z(torch.tensor(0.7, dtype=torch.float64))]
 
     def relative(a, b):

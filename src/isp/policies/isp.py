@@ -71,7 +71,7 @@ from isp.policies.diffusion import DiffusionConfig, DiffusionPolicyBase
 
 _TINY: dict[str, Any] = {
     "image_shape": (3, 44, 44),
-    "encoder_channels": (1, 1, 1, 1, 1),
+    "encoder_channels": (2, 2, 2, 2, 2),  # one field per layer is dead (all-zero output) at seed 0
     "encoder_out_channels": 8,
     "sphere_nside": 4,
     "lmax": 3,
