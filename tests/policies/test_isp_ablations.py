@@ -13,6 +13,7 @@ from isp.nn.sphere import ImageToSphereEncoder
 from isp.policies.config import build_config
 from isp.policies.isp import ABLATIONS, IspSO2Config, IspSO3Config, ResNetSphereEncoder
 from test_isp import relative_errors
+from transfer_log import count_transfers
 
 CENTER = torch.tensor([0.1, -0.2, 0.8], dtype=torch.float64)
 SWITCHES = {**ABLATIONS, "no_sphere_resnet": {"sphere": False, "image_encoder": "resnet"}}
@@ -196,3 +197,10 @@ def test_switch_validation_and_presets():
             config = build_config(cls, preset)
             assert all(getattr(config, key) == value for key, value in overrides.items())
             assert config.lmax == default.lmax  # presets change the switches only
+
+
+@pytest.mark.parametrize("ablation", ["no_equivariant_unet", "delta"])  # the others share ISP's sampling path
+def test_sampling_copies_nothing_to_the_device_per_step(ablation, generator):
+    policy = make("isp_so2", torch.float32, **SWITCHES[ablation]).eval()
+    obs = {k: v.float() for k, v in world_obs(policy.config, 1, generator).items()}
+    assert count_transfers(policy, obs, 4, "ddim") == ["aten._to_copy.default"]  # the CPU-drawn noise, once
