@@ -3,6 +3,8 @@ the ablations that keep H-equivariance keep it exactly, the delta variant is exa
 
 import pytest
 import torch
+from test_isp import relative_errors
+from transfer_log import count_transfers
 
 import isp
 from isp.errors import ConfigError
@@ -12,8 +14,6 @@ from isp.geometry.rotations import matrix_to_quat, random_rotations, rotation_ab
 from isp.nn.sphere import ImageToSphereEncoder
 from isp.policies.config import build_config
 from isp.policies.isp import ABLATIONS, IspSO2Config, IspSO3Config, ResNetSphereEncoder
-from test_isp import relative_errors
-from transfer_log import count_transfers
 
 CENTER = torch.tensor([0.1, -0.2, 0.8], dtype=torch.float64)
 SWITCHES = {**ABLATIONS, "no_sphere_resnet": {"sphere": False, "image_encoder": "resnet"}}

@@ -40,9 +40,12 @@ full method (see its docstring for the recipes of the paper's rows):
 * ``rotation_correction=False`` with ``action_frame="gripper"`` (Appendix G, delta control): the
   sphere coefficients stay in the camera frame (no D(R_x)), proprioception is taken in the current
   gripper frame ``(R_x^T (p_t - p_x), R_x^T R_t)`` and the action chunk is predicted in it,
-  ``(R_x^T (p - p_x), R_x^T R, gripper)`` (positions in normalised units), and turned back into
-  world actions in ``predict_action``. The network then sees nothing that a world rotation
-  changes: the prediction is invariant and ``predict_action`` is equivariant to every g in SO(3).
+  ``(R_x^T (p - p_x), R_x^T R, gripper)`` (positions in normalised units, i.e. divided by the
+  normaliser's scale), and turned back into world actions in ``predict_action``. The network then
+  sees nothing that a world rotation changes: the prediction is invariant and ``predict_action`` is
+  equivariant to every g in SO(3). (``action_frame="gripper"`` with the correction on is allowed
+  but neither equivariant nor invariant.) Ablated policies that are not world-frame H-equivariant
+  report ``symmetry_group()`` = the identity alone.
 """
 
 from __future__ import annotations
@@ -51,19 +54,28 @@ import dataclasses
 from typing import Any, ClassVar
 
 import torch
-from torch import nn
-
 import torch.nn.functional as F
+from torch import nn
 
 from isp.errors import ConfigError
 from isp.geometry.actions import ACTION_DIM, rotate_action
-from isp.geometry.groups import orbit_set, so3_orbit_grid, spread_offsets, symmetry_group
+from isp.geometry.groups import (
+    orbit_set,
+    so3_orbit_grid,
+    spread_offsets,
+    symmetry_group,
+)
 from isp.geometry.harmonics import so3_dim
 from isp.geometry.rotations import quat_to_matrix
 from isp.nn.group_sampling import FrameDecoder, GroupSampler, IrrepsToSO3
 from isp.nn.image_encoder import C8ImageEncoder
 from isp.nn.resnet import ResNet18Backbone
-from isp.nn.sphere import HarmonicTransform, ImageToSphereEncoder, OrthographicProjection, equivariance_correction
+from isp.nn.sphere import (
+    HarmonicTransform,
+    ImageToSphereEncoder,
+    OrthographicProjection,
+    equivariance_correction,
+)
 from isp.nn.spherical_conv import ACTIVATIONS, S2Conv, SO3Activation, SO3Conv
 from isp.nn.unet1d import ConditionalUnet1D
 from isp.policies.base import register_policy
@@ -366,10 +378,11 @@ class IspPolicy(DiffusionPolicyBase):
         return self.image_branch(coefficients)
 
     def denoise_with_cond(self, cond: torch.Tensor, noisy_action: torch.Tensor, timestep: torch.Tensor) -> torch.Tensor:
-        """cond (B, |S|, C T), noisy action (B, horizon, 10), timestep (B,) -> noise (B, horizon, 10)."""
+        """cond (B, |S|, C T) (or (B, C T) without the equivariant U-Net), noisy action (B, horizon, 10),
+        timestep (B,) -> noise (B, horizon, 10)."""
         if not self.config.equivariant_unet:
             return self.unet(noisy_action, timestep, cond)
-        B, L = noisy_action.shape[:2]
+        B = noisy_action.shape[0]
         n = self.n_elements
         vectors = noisy_action[..., :9].unflatten(-1, (3, 3))  # position, column 0, column 1
         e = self.action_conv(self.action_embedding(noisy_action[..., 9:], vectors))  # (B, L, C, so3_dim)
@@ -415,5 +428,15 @@ class IspSO2Policy(IspPolicy):
     config_class = IspSO2Config
 
 
-__all__ = ["ABLATIONS", "IspConfig", "IspSO3Config", "IspSO2Config", "IspPolicy", "IspSO3Policy", "IspSO2Policy",
-           "ResNetFeatureMap", "ResNetSphereEncoder", "FlatImageEncoder"]
+__all__ = [
+    "ABLATIONS",
+    "FlatImageEncoder",
+    "IspConfig",
+    "IspPolicy",
+    "IspSO2Config",
+    "IspSO2Policy",
+    "IspSO3Config",
+    "IspSO3Policy",
+    "ResNetFeatureMap",
+    "ResNetSphereEncoder",
+]
