@@ -41,13 +41,18 @@ class PrimitiveExpert(WaypointExpert):
         """Hold the command until the grip site moves less than ``tol`` metres per step (the OSC
         controller lags a moving target by several centimetres and overshoots a little)."""
         previous, _ = self.env.eef_pose()
-        for _ in range(max_steps // 2):
+        still = 0
+        for _ in range(max_steps):
             pos, rot = self.target
-            yield Move(pos, rot, self._gripper, settle=1)
+            yield Move(pos, rot, self._gripper)
             current, _ = self.env.eef_pose()
-            if np.linalg.norm(current - previous) < 2 * tol:
+            # two still steps in a row: not just the turning point of an overshoot
+            still = still + 1 if np.linalg.norm(current - previous) < tol else 0
+            if still >= 2:
                 return
             previous = current
+
+    max_correction = 0.02  # m
 
     def servo(self, pos: np.ndarray, rot: np.ndarray, gripper: float, iterations: int = 2, settle: int = 2) -> Iterator[Move]:
         """Correct the command by the measured horizontal tracking error until the grip site itself is
@@ -59,6 +64,8 @@ class PrimitiveExpert(WaypointExpert):
             error[2] = 0.0
             if np.linalg.norm(error) < 0.002:
                 return
+            # a tracking error, not a wrong target: never correct by more than max_correction
+            error *= min(1.0, self.max_correction / float(np.linalg.norm(error)))
             yield Move(self.target[0] + error, rot, gripper, settle=settle)
 
     def opening(self) -> float:
@@ -126,9 +133,14 @@ class PrimitiveExpert(WaypointExpert):
     def tilt(self, pos: np.ndarray) -> float:
         return float(np.clip((self._radial(pos)[1] - self.tilt_start) * self.tilt_gain, 0.0, self.max_tilt))
 
+    # turn the wrist as little as possible (False), or keep it near its neutral yaw (True) so that
+    # plans with several grasps and turns never drive the last joint into its limit
+    keep_wrist_neutral = False
+
     def grasp_yaw(self, object_yaw: float, order: int, pos: np.ndarray | None = None) -> float:
-        """The symmetric grasp yaw nearest the gripper's current yaw."""
-        return closest_symmetric_yaw(object_yaw, order, gripper_yaw(self.target[1]))
+        """The symmetric grasp yaw nearest the gripper's current yaw (or its neutral yaw, 0)."""
+        reference = 0.0 if self.keep_wrist_neutral else gripper_yaw(self.target[1])
+        return closest_symmetric_yaw(object_yaw, order, reference)
 
     def approach_rotation(self, pos: np.ndarray, yaw: float) -> np.ndarray:
         """``down(yaw)`` leaned outward about the finger axis by :meth:`tilt` at ``pos``."""
@@ -160,6 +172,13 @@ class PrimitiveExpert(WaypointExpert):
         cmd_pos, cmd_rot = self.target
         if goal_yaw is None or order == 0:
             turn = 0.0
+        elif self.keep_wrist_neutral:
+            # of the equivalent turns (at most 100 degrees) the one leaving the hand nearest its neutral yaw
+            obj_yaw, hand_yaw = yaw_of(obj_rot), gripper_yaw(cmd_rot)
+            nearest = closest_symmetric_yaw(goal_yaw, order, obj_yaw) - obj_yaw
+            turns = [nearest + 2 * np.pi * k / order for k in range(-order, order + 1)]
+            turns = [t for t in turns if abs(t) <= np.radians(100)]
+            turn = min(turns, key=lambda t: abs(hand_yaw + t))
         else:
             obj_yaw = yaw_of(obj_rot)
             turn = closest_symmetric_yaw(goal_yaw, order, obj_yaw) - obj_yaw
@@ -237,6 +256,7 @@ class NutExpert(PrimitiveExpert):
     """Grasp a nut by its handle (fingers across the handle bar), drop it over its peg."""
 
     handle_shift = 0.01  # m along the handle, away from the ring
+    keep_wrist_neutral = True
 
     def pick_nut(self, nut) -> Iterator[Move]:
         def locate() -> tuple[np.ndarray, float]:
