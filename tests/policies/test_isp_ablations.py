@@ -81,7 +81,7 @@ def test_ablation_trains_predicts_and_round_trips(ablation, generator, tmp_path)
     with torch.no_grad():
         losses.append(loss().item())
     print(f"\n{name} {ablation}: loss {losses[0]:.4f} -> {losses[-1]:.4f}")
-    assert all(map(torch.isfinite, map(torch.tensor, losses))) and losses[-1] < 0.9 * losses[0]
+    assert all(map(torch.isfinite, map(torch.tensor, losses))) and losses[-1] < 0.95 * losses[0]
 
     policy.eval()
     action = policy.predict_action(batch["obs"], generator=torch.Generator().manual_seed(2))

@@ -31,8 +31,9 @@ full method (see its docstring for the recipes of the paper's rows):
   SO(3) conv as degree-0 coefficients (a constant function on SO(3)), so after sampling the
   condition is ``A f + Conv(proprio)(s)``, i.e. [f shared by all s, proprio sampled on S] through an
   equivariant linear map, as EquiDiff builds it. H-equivariance stays exact.
-* ``image_encoder="resnet"``: a plain ResNet-18 (GroupNorm, :mod:`isp.nn.resnet`) and a 1x1 conv
-  give the feature map instead of the C8 CNN (projection, correction and spherical convs kept).
+* ``image_encoder="resnet"``: a plain ResNet-18 (GroupNorm, :mod:`isp.nn.resnet`; stride 8,
+  average-pooled to the C8 CNN's map size) and a 1x1 conv give the feature map instead of the C8
+  CNN (projection, correction and spherical convs kept).
   H-equivariance stays exact; the roll invariance of Proposition 2 is lost.
 * ``equivariant_unet=False``: a standard ConditionalUnet1D on the raw 10-D normalised noisy action,
   conditioned on the fused SO(3) Fourier coefficients (N, obs_channels, so3_dim), flattened and
@@ -139,12 +140,14 @@ class IspConfig(DiffusionConfig):
         action_frame: "world" (absolute actions) or "gripper" (the chunk relative to the current
             gripper pose); rotation_correction=False needs "gripper".
 
-    The paper's rows (``isp train`` overrides, or ``preset=`` one of :data:`ABLATIONS`' names at the
-    paper's sizes; combine with "tiny" through overrides):
-        Table 3, no Sphere:   isp_so3 sphere=false                   (preset "no_sphere")
-        Table 3, no EquiEnc:  isp_so3 image_encoder=resnet           (preset "no_equivariant_encoder")
-        Table 3, no EquiU:    isp_so3 equivariant_unet=false         (preset "no_equivariant_unet")
-        App. G, delta:        isp_so2 rotation_correction=false action_frame=gripper  (preset "delta")
+    The paper's rows, as ``isp train --policy NAME ... KEY=VALUE`` overrides (or ``make_policy(NAME,
+    preset, **overrides)``), or as ``--preset`` one of :data:`ABLATIONS`' names at the paper's sizes
+    (a preset is one name: for a tiny trial use ``--preset tiny`` and the overrides):
+        Table 3, no Sphere:   --policy isp_so3 policy.sphere=false            (--preset no_sphere)
+        Table 3, no EquiEnc:  --policy isp_so3 policy.image_encoder=resnet    (--preset no_equivariant_encoder)
+        Table 3, no EquiU:    --policy isp_so3 policy.equivariant_unet=false  (--preset no_equivariant_unet)
+        App. G, delta:        --policy isp_so2 policy.rotation_correction=false policy.action_frame=gripper
+                              (--preset delta); the training data stay absolute actions.
     """
 
     presets: ClassVar[dict[str, dict[str, Any]]] = _PRESETS
@@ -221,18 +224,26 @@ class IspSO2Config(IspConfig):
 
 
 class ResNetFeatureMap(nn.Module):
-    """(N, C_in, S, S) -> (N, out_channels, s, s): plain ResNet-18 (GroupNorm, :mod:`isp.nn.resnet`),
-    1x1 conv, ReLU. Not equivariant to image rolls; ``s`` is the backbone's map side (3 for 76 px)."""
+    """(N, C_in, S, S) -> (N, out_channels, s, s): plain ResNet-18 (GroupNorm, :mod:`isp.nn.resnet`)
+    with stage strides (1, 2, 1, 1) (total stride 8: 76 px -> 10), average-pooled to the side ``s``
+    of the C8 CNN's map (7 for 76 px), then a 1x1 conv and ReLU. So the ablation keeps the map size
+    and the projection of the full method and changes only the encoder; it is not roll-equivariant."""
+
+    STRIDES = (1, 2, 1, 1)
 
     def __init__(self, image_shape: tuple[int, int, int], out_channels: int, width: int = 64):
         super().__init__()
-        self.backbone = ResNet18Backbone(width, in_channels=image_shape[0])
+        self.backbone = ResNet18Backbone(width, in_channels=image_shape[0], strides=self.STRIDES)
         self.head = nn.Conv2d(self.backbone.out_channels, out_channels, 1)
+        self.map_size = C8ImageEncoder.output_size(image_shape[1])
         with torch.no_grad():
-            self.map_size = int(self.backbone(torch.zeros(1, *image_shape)).shape[-1])
+            side = int(self.backbone(torch.zeros(1, *image_shape)).shape[-1])
+        if side < self.map_size:
+            raise ConfigError(f"image_encoder 'resnet': its {side}x{side} map for images {tuple(image_shape)} is "
+                              f"smaller than the C8 CNN's {self.map_size}x{self.map_size}")
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
-        return F.relu(self.head(self.backbone(images)))
+        return F.relu(self.head(F.adaptive_avg_pool2d(self.backbone(images), self.map_size)))
 
 
 class ResNetSphereEncoder(nn.Module):
@@ -313,10 +324,9 @@ class IspPolicy(DiffusionPolicyBase):
         else:
             if c.image_encoder == "c8":
                 cnn = C8ImageEncoder(c.encoder_channels, c.encoder_out_channels, in_channels=c.image_shape[0])
-                map_size = C8ImageEncoder.output_size(c.image_shape[1])
             else:
                 cnn = ResNetFeatureMap(c.image_shape, c.encoder_out_channels, c.resnet_width)
-                map_size = cnn.map_size
+            map_size = C8ImageEncoder.output_size(c.image_shape[1])
             self.flat_encoder = FlatImageEncoder(cnn, c.encoder_out_channels, map_size, c3)
         self.proprio_embedding = IrrepsToSO3(2, 3, c.proprio_channels, L, grid, c.activation)
         self.fuse = SO3Conv(c3 + c.proprio_channels, c.obs_channels, L)
