@@ -52,7 +52,7 @@ class PrimitiveExpert(WaypointExpert):
                 return
             previous = current
 
-    max_correction = 0.02  # m
+    max_correction = 0.04  # m
 
     def servo(self, pos: np.ndarray, rot: np.ndarray, gripper: float, iterations: int = 2, settle: int = 2) -> Iterator[Move]:
         """Correct the command by the measured horizontal tracking error until the grip site itself is
@@ -170,21 +170,31 @@ class PrimitiveExpert(WaypointExpert):
         obj_pos, obj_rot = self.body_pose(body)
         hand_pos, _ = self.env.eef_pose()
         cmd_pos, cmd_rot = self.target
-        if goal_yaw is None or order == 0:
+        obj_yaw = yaw_of(obj_rot)
+        if self.keep_wrist_neutral and (goal_yaw is not None or order == 0):
+            # of the equivalent turns (at most 100 degrees; any for a round object) the one that leaves
+            # the hand nearest the robot (reach) and its wrist nearest its neutral yaw (joint limits)
+            if order == 0:
+                turns = list(np.radians(np.linspace(-100, 100, 21)))
+            else:
+                nearest = closest_symmetric_yaw(goal_yaw, order, obj_yaw) - obj_yaw
+                turns = [nearest + 2 * np.pi * k / order for k in range(-order, order + 1)]
+                turns = [t for t in turns if abs(t) <= np.radians(100)]
+            hand_yaw = gripper_yaw(cmd_rot)
+
+            def cost(t: float) -> float:
+                return self._radial(goal + rot_z(t) @ (hand_pos - obj_pos))[1] + 0.1 * abs(hand_yaw + t)
+
+            turn = min(turns, key=cost)
+        elif goal_yaw is None or order == 0:
             turn = 0.0
-        elif self.keep_wrist_neutral:
-            # of the equivalent turns (at most 100 degrees) the one leaving the hand nearest its neutral yaw
-            obj_yaw, hand_yaw = yaw_of(obj_rot), gripper_yaw(cmd_rot)
-            nearest = closest_symmetric_yaw(goal_yaw, order, obj_yaw) - obj_yaw
-            turns = [nearest + 2 * np.pi * k / order for k in range(-order, order + 1)]
-            turns = [t for t in turns if abs(t) <= np.radians(100)]
-            turn = min(turns, key=lambda t: abs(hand_yaw + t))
         else:
-            obj_yaw = yaw_of(obj_rot)
             turn = closest_symmetric_yaw(goal_yaw, order, obj_yaw) - obj_yaw
         rz = rot_z(turn)
         hand_goal = goal + rz @ (hand_pos - obj_pos)
-        yield Move(hand_goal + (cmd_pos - hand_pos), rz @ cmd_rot, CLOSE, settle=settle, speed=speed)
+        lag = cmd_pos - hand_pos
+        lag *= min(1.0, self.max_correction / max(float(np.linalg.norm(lag)), 1e-9))
+        yield Move(hand_goal + lag, rz @ cmd_rot, CLOSE, settle=settle, speed=speed)
 
     def release(self, retreat: float = 0.06) -> Iterator[Move]:
         pos, rot = self.target
