@@ -8,7 +8,12 @@ Public entry points (imported on first use, so ``import isp.sim`` stays light):
 from __future__ import annotations
 
 import importlib
+import logging
 from typing import Any
+
+# robosuite warns on import about optional extras this project does not use (a private macro file,
+# robosuite_models, mink IK); keep its errors, drop the noise from every `isp` command's output.
+logging.getLogger("robosuite_logs").addFilter(lambda record: record.levelno >= logging.ERROR)
 
 _EXPORTS = {
     "make_env": "isp.sim.env",
