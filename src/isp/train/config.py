@@ -37,8 +37,9 @@ DATA_FROM_POLICY = ("n_obs_steps", "horizon", "n_action_steps", "workspace_cente
 #: (the augmentation seed is ``train.seed``; :func:`isp.data.make_dataloader` sets it).
 DATA_FROM_CLI = ("path", "n_demos", "seed")
 #: DataConfig defaults of a training run: 2% of the demos (at least one) held out for the
-#: validation loss, as in Diffusion Policy's configs.
-DATA_DEFAULTS: dict[str, Any] = {"val_fraction": 0.02}
+#: validation loss, as in Diffusion Policy's configs, and the random z-rotation augmentation on,
+#: as the paper trains every method (baselines included).
+DATA_DEFAULTS: dict[str, Any] = {"val_fraction": 0.02, "rotation_augmentation": True}
 #: TrainConfig fields that change how a run executes but not its results: they may differ
 #: between a run and its resumption.
 RUNTIME_KEYS = ("num_workers", "eval_workers", "time_limit_min", "wandb", "device", "progress")
