@@ -1,6 +1,7 @@
 """Simulation speed: env steps/s with the eye-in-hand camera, and seconds per successful demo.
 
     .venv/bin/python benchmarks/bench_sim.py [--steps 200] [--demos 3] [--tasks lift stack_d1 ...]
+    .venv/bin/python benchmarks/bench_sim.py --success 50 --workers 2 [--tasks ...]   # expert success rates
 
 Steps/s: the lift task holding still (physics + one camera render + observations per step), at
 84x84 and 224x224, and without rendering. Seconds per demo: the scripted expert recorded as
@@ -54,6 +55,16 @@ def seconds_per_demo(task: str, demos: int) -> tuple[float, int, int, float]:
         env.close()
 
 
+def expert_success(task: str, seeds: int, workers: int) -> None:
+    """The scripted expert through the evaluation runner on seeds 0..seeds-1 (no rendering)."""
+    from isp.sim.agents import ExpertAgent
+    from isp.sim.evaluate import evaluate
+
+    result = evaluate(ExpertAgent, task, seeds, workers=workers, env_kwargs={"render": False}, progress=False)
+    failed = [e.seed for e in result.episodes if not e.success]
+    print(f"  {task:16s} {result.success_rate:5.0%} over {seeds} seeds, {result.seconds:.0f} s with {workers} workers, failed seeds {failed}", flush=True)
+
+
 def main() -> None:
     from isp.sim.experts import EXPERTS
 
@@ -62,7 +73,14 @@ def main() -> None:
     parser.add_argument("--demos", type=int, default=3)
     parser.add_argument("--tasks", nargs="*", default=sorted(EXPERTS))
     parser.add_argument("--skip-demos", action="store_true")
+    parser.add_argument("--success", type=int, default=0, help="only measure expert success over this many seeds")
+    parser.add_argument("--workers", type=int, default=2)
     args = parser.parse_args()
+    if args.success:
+        print("scripted-expert success (evaluation runner, seeds 0..N-1):")
+        for task in args.tasks:
+            expert_success(task, args.success, args.workers)
+        return
     print("env steps/s (lift, holding still, one process):")
     for size in (84, 224):
         print(f"  eye-in-hand {size}x{size}: {steps_per_second('lift', size, args.steps):6.1f} steps/s")
