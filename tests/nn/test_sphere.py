@@ -235,7 +235,7 @@ def test_image_axes_and_roll_sense_match_a_render_with_robosuite_mounting():
     mujoco = pytest.importorskip("mujoco")
     mount = torch.tensor([float(v) for v in _eye_in_hand_quat().split()], dtype=torch.float64)
     half = math.sqrt(0.5)
-    w1, x1, y1, z1 = half, 0.0, 0.0, half  # Rz(+90 deg), then the mounting
+    w1, z1 = half, half  # Rz(+90 deg) = (w, x, y, z) = (cos 45, 0, 0, sin 45), then the mounting
     w2, x2, y2, z2 = mount.tolist()
     rolled = (w1 * w2 - z1 * z2, w1 * x2 - z1 * y2, w1 * y2 + z1 * x2, w1 * z2 + z1 * w2)
 

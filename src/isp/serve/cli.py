@@ -66,7 +66,7 @@ def build_server(args: argparse.Namespace) -> PolicyServer:
 
 async def _serve(server: PolicyServer, checkpoint: str) -> None:
     try:
-        port = await server.start()
+        await server.start()
     except OSError as exc:
         raise ConfigError(f"cannot listen on {server.host}:{server.port}: {exc.strerror or exc}") from None
     stop = asyncio.Event()
