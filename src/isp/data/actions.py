@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from isp.geometry.rotations import matrix_to_rot6d, rotvec_to_matrix
+from isp.geometry.actions import from_rotvec_action
 
 
 
@@ -38,8 +38,7 @@ def actions_to_10d(actions: np.ndarray) -> np.ndarray:
         raise ValueError(f"actions: expected shape (L, 7) or (L, 10), got {actions.shape}")
     if actions.shape[1] == 10:
         return actions.copy()
-    rot6d = matrix_to_rot6d(rotvec_to_matrix(actions[:, 3:6]))
-    return np.concatenate([actions[:, :3], rot6d, actions[:, 6:7]], 1)
+    return from_rotvec_action(actions)
 
 
 def rot6d_orthonormality_error(rot6d: np.ndarray) -> np.ndarray:

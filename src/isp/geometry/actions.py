@@ -10,7 +10,16 @@ from __future__ import annotations
 
 import torch
 
-from isp.geometry.rotations import matrix_to_quat, matrix_to_rot6d, quat_to_matrix, rot6d_to_matrix
+import numpy as np
+
+from isp.geometry.rotations import (
+    matrix_to_quat,
+    matrix_to_rot6d,
+    matrix_to_rotvec,
+    quat_to_matrix,
+    rot6d_to_matrix,
+    rotvec_to_matrix,
+)
 
 ACTION_DIM = 10
 POSITION = slice(0, 3)
@@ -28,6 +37,26 @@ def split_action(action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torc
 def join_action(position: torch.Tensor, rotation: torch.Tensor, gripper: torch.Tensor) -> torch.Tensor:
     """position (..., 3), rotation (..., 3, 3), gripper (..., 1) -> (..., 10)."""
     return torch.cat([position, matrix_to_rot6d(rotation), gripper], -1)
+
+
+def to_rotvec_action(action: np.ndarray) -> np.ndarray:
+    """(..., 10) [pos, R[:,0], R[:,1], gripper] -> (..., 7) [pos, rotation vector, gripper]
+    (robosuite's absolute OSC format; the rotation vector is only made at the last moment, since it
+    flips by 2 pi near angle pi)."""
+    action = np.asarray(action, dtype=np.float64)
+    if action.shape[-1] != ACTION_DIM:
+        raise ValueError(f"action: expected last dimension {ACTION_DIM}, got shape {action.shape}")
+    rotvec = matrix_to_rotvec(rot6d_to_matrix(action[..., ROT6D]))
+    return np.concatenate([action[..., POSITION], rotvec, action[..., GRIPPER]], -1)
+
+
+def from_rotvec_action(action: np.ndarray) -> np.ndarray:
+    """(..., 7) [pos, rotation vector, gripper] -> (..., 10) [pos, R[:,0], R[:,1], gripper]."""
+    action = np.asarray(action, dtype=np.float64)
+    if action.shape[-1] != 7:
+        raise ValueError(f"action: expected last dimension 7, got shape {action.shape}")
+    rot6d = matrix_to_rot6d(rotvec_to_matrix(action[..., 3:6]))
+    return np.concatenate([action[..., :3], rot6d, action[..., 6:]], -1)
 
 
 def _rotate_points(points: torch.Tensor, g: torch.Tensor, center: torch.Tensor | None) -> torch.Tensor:

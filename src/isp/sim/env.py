@@ -31,12 +31,9 @@ import mujoco
 import numpy as np
 
 from isp.errors import ConfigError
-from isp.geometry.rotations import (
-    matrix_to_rot6d,
-    matrix_to_rotvec,
-    rot6d_to_matrix,
-    rotvec_to_matrix,
-)
+from isp.geometry.actions import from_rotvec_action as from_env_action
+from isp.geometry.actions import to_rotvec_action as to_env_action
+from isp.geometry.rotations import matrix_to_rot6d
 
 CAMERA = "robot0_eye_in_hand"
 IMAGE_KEY = f"{CAMERA}_image"
@@ -69,24 +66,6 @@ def absolute_controller_config() -> dict[str, Any]:
     arm["input_type"] = "absolute"
     arm["input_ref_frame"] = "world"
     return config
-
-
-def to_env_action(action: np.ndarray) -> np.ndarray:
-    """(..., 10) [pos, R[:,0], R[:,1], gripper] -> (..., 7) [pos, rotation vector, gripper]."""
-    action = np.asarray(action, dtype=np.float64)
-    if action.shape[-1] != 10:
-        raise ValueError(f"action: expected last dimension 10, got shape {action.shape}")
-    rotvec = matrix_to_rotvec(rot6d_to_matrix(action[..., 3:9]))
-    return np.concatenate([action[..., :3], rotvec, action[..., 9:]], -1)
-
-
-def from_env_action(action: np.ndarray) -> np.ndarray:
-    """(..., 7) [pos, rotation vector, gripper] -> (..., 10) [pos, R[:,0], R[:,1], gripper]."""
-    action = np.asarray(action, dtype=np.float64)
-    if action.shape[-1] != 7:
-        raise ValueError(f"action: expected last dimension 7, got shape {action.shape}")
-    rot6d = matrix_to_rot6d(rotvec_to_matrix(action[..., 3:6]))
-    return np.concatenate([action[..., :3], rot6d, action[..., 6:]], -1)
 
 
 def pose_to_action(pos: np.ndarray, rotation: np.ndarray, gripper: float) -> np.ndarray:
