@@ -35,6 +35,7 @@ from diffusers import DDIMScheduler, DDPMScheduler
 from isp.errors import ConfigError
 from isp.geometry.actions import ACTION_DIM, ROT6D
 from isp.geometry.rotations import matrix_to_rot6d, rot6d_to_matrix
+from isp.nn.unet1d import ConditionalUnet1D
 from isp.policies.base import Policy
 from isp.policies.config import PolicyConfig
 
@@ -53,6 +54,9 @@ class DiffusionConfig(PolicyConfig):
         clip_sample: clip the predicted clean sample x0 to [-1, 1] at every sampling step.
         sampler: "ddim" (deterministic, eta = 0) or "ddpm" for ``predict_action``.
         num_inference_steps: sampling steps; None means 16 for DDIM and K for DDPM.
+        down_dims: channels per level of the temporal U-Net (Diffusion Policy: 256/512/1024).
+        kernel_size, n_groups, step_embed_dim: its convolution kernel, GroupNorm groups and
+            diffusion-step embedding size.
     """
 
     num_train_timesteps: int = 100
@@ -61,6 +65,10 @@ class DiffusionConfig(PolicyConfig):
     clip_sample: bool = True
     sampler: str = "ddim"
     num_inference_steps: int | None = None
+    down_dims: tuple[int, ...] = (256, 512, 1024)
+    kernel_size: int = 5
+    n_groups: int = 8
+    step_embed_dim: int = 128
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -147,6 +155,11 @@ class DiffusionPolicyBase(Policy):
         self.register_buffer("sqrt_abar", abar.sqrt().float(), persistent=False)
         self.register_buffer("sqrt_one_minus_abar", (1 - abar).sqrt().float(), persistent=False)
         self.set_sampler(config.sampler, config.num_inference_steps)
+
+    def build_unet(self, input_dim: int, cond_dim: int) -> ConditionalUnet1D:
+        """The temporal U-Net of ``config`` for (N, horizon, input_dim) sequences and (N, cond_dim) conditions."""
+        c = self.config
+        return ConditionalUnet1D(input_dim, cond_dim, c.down_dims, c.kernel_size, c.n_groups, c.step_embed_dim)
 
     # ----- what a subclass provides ----------------------------------------------------------
     def encode_obs(self, obs: dict[str, torch.Tensor]) -> Any:

@@ -18,7 +18,6 @@ import torch
 from isp.geometry.actions import ACTION_DIM
 from isp.geometry.rotations import matrix_to_rot6d, quat_to_matrix
 from isp.nn.resnet import ResNetImageEncoder
-from isp.nn.unet1d import ConditionalUnet1D
 from isp.policies.base import register_policy
 from isp.policies.diffusion import DiffusionConfig, DiffusionPolicyBase
 
@@ -42,9 +41,7 @@ class DiffusionPolicyConfig(DiffusionConfig):
     """Diffusion Policy sizes (defaults: the U-Net of the paper's comparison, 256/512/1024).
 
     Attributes:
-        down_dims: U-Net channels per level ("large" preset: 512/1024/2048).
-        kernel_size, n_groups, step_embed_dim: U-Net convolution kernel, GroupNorm groups,
-            diffusion-step embedding size.
+        down_dims (from DiffusionConfig): 256/512/1024; the "large" preset has 512/1024/2048.
         resnet_width: channels of the first ResNet-18 stage (64 = the standard ResNet-18).
         num_keypoints: spatial-softmax keypoints K.
         image_feature_dim: image feature size per observation step.
@@ -61,10 +58,6 @@ class DiffusionPolicyConfig(DiffusionConfig):
         },
     }
 
-    down_dims: tuple[int, ...] = (256, 512, 1024)
-    kernel_size: int = 5
-    n_groups: int = 8
-    step_embed_dim: int = 128
     resnet_width: int = 64
     num_keypoints: int = 32
     image_feature_dim: int = 64
@@ -82,14 +75,7 @@ class DiffusionPolicy(DiffusionPolicyBase):
         super().__init__(config)
         self.image_encoder = ResNetImageEncoder(config.image_feature_dim, config.resnet_width, config.num_keypoints)
         cond_dim = config.n_obs_steps * (config.image_feature_dim + PROPRIO_DIM)
-        self.unet = ConditionalUnet1D(
-            ACTION_DIM,
-            global_cond_dim=cond_dim,
-            down_dims=config.down_dims,
-            kernel_size=config.kernel_size,
-            n_groups=config.n_groups,
-            step_embed_dim=config.step_embed_dim,
-        )
+        self.unet = self.build_unet(ACTION_DIM, cond_dim)
 
     def encode_obs(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
         """Normalised obs -> (B, T * (F + 11)) global condition."""

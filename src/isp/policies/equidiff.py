@@ -31,7 +31,6 @@ from isp.geometry.actions import ACTION_DIM
 from isp.geometry.groups import cyclic_group_z
 from isp.nn.group_sampling import FrameDecoder, vectors_to_frames
 from isp.nn.resnet import ResNetImageEncoder
-from isp.nn.unet1d import ConditionalUnet1D
 from isp.policies.base import register_policy
 from isp.policies.diffusion import DiffusionConfig, DiffusionPolicyBase
 from isp.policies.diffusion_policy import PROPRIO_DIM, encode_images, proprio_features
@@ -50,7 +49,7 @@ class EquiDiffConfig(DiffusionConfig):
             preset "small": 256/512/1024).
         action_embed_dim: channels of the lifted action per group element.
         enc_hidden: observation feature size per group element and observation step.
-        kernel_size, n_groups, step_embed_dim: U-Net settings.
+        kernel_size, n_groups, step_embed_dim: U-Net settings (DiffusionConfig's).
         resnet_width, num_keypoints, image_feature_dim: the invariant image encoder.
     """
 
@@ -71,9 +70,6 @@ class EquiDiffConfig(DiffusionConfig):
     down_dims: tuple[int, ...] = (512, 1024, 2048)
     action_embed_dim: int = 64
     enc_hidden: int = 128
-    kernel_size: int = 5
-    n_groups: int = 8
-    step_embed_dim: int = 128
     resnet_width: int = 64
     num_keypoints: int = 32
     image_feature_dim: int = 64
@@ -96,14 +92,7 @@ class EquiDiff(DiffusionPolicyBase):
         hidden = config.enc_hidden
         self.obs_mlp = nn.Sequential(nn.Linear(config.image_feature_dim + PROPRIO_DIM, hidden), nn.Mish(), nn.Linear(hidden, hidden))
         self.action_embed = nn.Sequential(nn.Linear(ACTION_DIM, config.action_embed_dim), nn.ReLU())
-        self.unet = ConditionalUnet1D(
-            config.action_embed_dim,
-            global_cond_dim=config.n_obs_steps * hidden,
-            down_dims=config.down_dims,
-            kernel_size=config.kernel_size,
-            n_groups=config.n_groups,
-            step_embed_dim=config.step_embed_dim,
-        )
+        self.unet = self.build_unet(config.action_embed_dim, config.n_obs_steps * hidden)
         self.action_out = nn.Linear(config.action_embed_dim, ACTION_DIM)
 
     def symmetry_group(self) -> torch.Tensor:

@@ -78,7 +78,6 @@ from isp.nn.sphere import (
     equivariance_correction,
 )
 from isp.nn.spherical_conv import ACTIVATIONS, S2Conv, SO3Activation, SO3Conv
-from isp.nn.unet1d import ConditionalUnet1D
 from isp.policies.base import register_policy
 from isp.policies.diffusion import DiffusionConfig, DiffusionPolicyBase
 
@@ -129,7 +128,8 @@ class IspConfig(DiffusionConfig):
         action_embed_channels, action_channels: the action embedding before / after its SO(3) conv.
         activation: "relu" or "silu", the pointwise SO(3) nonlinearity.
         activation_grid_points: size of the SO(3) activation grid (rounded up to whole H-orbits).
-        down_dims, kernel_size, n_groups, step_embed_dim: the ConditionalUnet1D.
+        down_dims, kernel_size, n_groups, step_embed_dim: the ConditionalUnet1D (DiffusionConfig's
+            defaults, 256/512/1024, as the paper).
 
     Ablation switches (module docstring; defaults = the full method):
         sphere: False = flat invariant image features instead of projection + spherical convs.
@@ -166,10 +166,6 @@ class IspConfig(DiffusionConfig):
     action_channels: int = 64
     activation: str = "relu"
     activation_grid_points: int = 2880
-    down_dims: tuple[int, ...] = (256, 512, 1024)
-    kernel_size: int = 5
-    n_groups: int = 8
-    step_embed_dim: int = 128
     sphere: bool = True
     image_encoder: str = "c8"
     resnet_width: int = 64
@@ -336,17 +332,13 @@ class IspPolicy(DiffusionPolicyBase):
             self.action_conv = SO3Conv(c.action_embed_channels, c.action_channels, L)
             self.sampler = GroupSampler(S, L)
             # group-shared temporal U-Net, head and equivariant decoder
-            self.unet = ConditionalUnet1D(
-                c.action_channels, c.obs_channels * c.n_obs_steps, c.down_dims, c.kernel_size, c.n_groups, c.step_embed_dim
-            )
+            self.unet = self.build_unet(c.action_channels, c.obs_channels * c.n_obs_steps)
             self.head = nn.Linear(c.action_channels, 1 + 3 * 3)
             self.decoder = FrameDecoder(S, 1, 3)
         else:
             # per observation step: flattened Fourier coefficients -> obs_channels
             self.flat_condition = nn.Linear(c.obs_channels * so3_dim(L), c.obs_channels)
-            self.unet = ConditionalUnet1D(
-                ACTION_DIM, c.obs_channels * c.n_obs_steps, c.down_dims, c.kernel_size, c.n_groups, c.step_embed_dim
-            )
+            self.unet = self.build_unet(ACTION_DIM, c.obs_channels * c.n_obs_steps)
 
     def symmetry_group(self) -> torch.Tensor:
         """(|H|, 3, 3) float64: I60 for isp_so3, C8 about world z for isp_so2; the identity alone for
