@@ -1,16 +1,20 @@
 """Atomic file and directory writes: write beside the target, fsync, then rename over it.
 
 A reader (or a resumed run) sees either the old content or the new one, never half a file.
+:func:`read_json` is the matching reader: a garbled file is a one-line user error, not a traceback.
 """
 
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import shutil
 import tempfile
 from pathlib import Path
-from typing import Iterator
+from typing import Any, Iterator
+
+from isp.errors import ISPError
 
 
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
@@ -60,3 +64,12 @@ def atomic_directory(path: str | os.PathLike) -> Iterator[Path]:
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
+
+
+def read_json(path: str | os.PathLike, error: type[ISPError]) -> Any:
+    """Parsed JSON of ``path``; undecodable content raises ``error`` naming the file."""
+    path = Path(path)
+    try:
+        return json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise error(f"{path}: corrupted JSON ({exc})") from None

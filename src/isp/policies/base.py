@@ -30,7 +30,7 @@ import safetensors.torch
 import torch
 from torch import nn
 
-from isp.atomic import atomic_directory
+from isp.atomic import atomic_directory, read_json
 from isp.errors import CheckpointError, ConfigError
 from isp.geometry.normalization import (
     PositionNormalizer,
@@ -219,10 +219,7 @@ def read_checkpoint(directory: str | os.PathLike) -> dict[str, Any]:
         raise CheckpointError(f"{directory}: not a checkpoint directory (it does not exist or is not a folder)")
     if not path.is_file():
         raise CheckpointError(f"{directory}: missing {CONFIG_FILE}; is this a checkpoint written by save_pretrained?")
-    try:
-        payload = json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise CheckpointError(f"{path}: corrupted JSON ({exc})") from None
+    payload = read_json(path, CheckpointError)
     for key in ("format", "policy", "config"):
         if key not in payload:
             raise CheckpointError(f"{path}: missing key {key!r}")

@@ -18,11 +18,10 @@ anything but the runtime-only keys is refused too.
 
 from __future__ import annotations
 
-import json
 import time
 from pathlib import Path
 
-from isp.atomic import atomic_write_text
+from isp.atomic import atomic_write_text, read_json
 from isp.errors import CheckpointError, ConfigError
 from isp.train.checkpoints import LATEST
 from isp.train.config import RUNTIME_KEYS, RunConfig
@@ -41,10 +40,7 @@ def read_run_config(run_dir: Path) -> RunConfig:
     path = Path(run_dir) / CONFIG_FILE
     if not path.is_file():
         raise CheckpointError(f"{run_dir}: no {CONFIG_FILE}; not a training run directory")
-    try:
-        payload = json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise CheckpointError(f"{path}: corrupted JSON ({exc})") from None
+    payload = read_json(path, CheckpointError)
     try:
         return RunConfig.from_dict(payload, source=str(path))
     except ConfigError as exc:
