@@ -21,7 +21,7 @@ def test_unknown_task_is_a_config_error():
         make_env("stak")
 
 
-@pytest.mark.parametrize("task", FIRST_TIER)
+@pytest.mark.parametrize("task", list(TASKS))
 def test_task_builds_renders_at_fovy_130_and_resets_from_seed(task):
     env = make_env(task, image_size=32)
     try:

@@ -52,7 +52,9 @@ def _import_robosuite():
 
     macros.IMAGE_CONVENTION = "opencv"
     logging.getLogger("robosuite_logs").setLevel(logging.ERROR)
-    import isp.sim.tasks  # noqa: F401  (registers the subclasses with robosuite)
+    from isp.sim.tasks import register_tasks
+
+    register_tasks()
 
     return robosuite
 

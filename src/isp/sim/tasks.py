@@ -11,6 +11,7 @@ All randomness comes from the environment's own generator ``env.rng`` (seeded pe
 
 from __future__ import annotations
 
+import importlib
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -211,6 +212,7 @@ class TaskSpec:
     horizon: int
     env_kwargs: dict[str, Any] = field(default_factory=dict)
     tier: int = 1
+    module: str = "isp.sim.tasks"  # the module that defines (and so registers) the robosuite class
 
 
 TASKS: dict[str, TaskSpec] = {
@@ -224,6 +226,12 @@ TASKS: dict[str, TaskSpec] = {
         TaskSpec("pick_place_d0", "PickPlace_D0", 1000),
     )
 }
+
+
+def register_tasks() -> None:
+    """Import every module that defines a task's robosuite class (robosuite registers classes by name)."""
+    for module in sorted({spec.module for spec in TASKS.values()}):
+        importlib.import_module(module)
 
 
 def task_spec(name: str) -> TaskSpec:
