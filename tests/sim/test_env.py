@@ -80,3 +80,27 @@ def test_action_conversion_matches_scipy():
     np.testing.assert_array_equal(back[:, [0, 1, 2, 6]], a7[:, [0, 1, 2, 6]])
     with pytest.raises(ValueError, match="last dimension 10"):
         to_env_action(a7)
+
+
+def test_reset_to_restores_model_level_task_state():
+    env = make_env("square_d2", render=False)
+    try:
+        env.reset(seed=3)
+        state, task = env.get_state(), env.task_state()
+        assert set(task) == {"peg_pose"}
+        env.reset(seed=4)
+        assert not np.allclose(env.task_state()["peg_pose"], task["peg_pose"])
+        env.reset_to(state, task)
+        np.testing.assert_array_equal(env.task_state()["peg_pose"], task["peg_pose"])
+        np.testing.assert_array_equal(env.get_state(), state)
+        with pytest.raises(ConfigError, match="exactly 'peg_pose'"):
+            env.reset_to(state, {"bogus": np.zeros(1)})
+    finally:
+        env.close()
+    lift = make_env("lift", render=False)
+    try:
+        lift.reset(seed=0)
+        with pytest.raises(ConfigError, match="no model-level task state"):
+            lift.reset_to(lift.get_state(), {"peg_pose": np.zeros(4)})
+    finally:
+        lift.close()

@@ -201,15 +201,18 @@ class SimEnv:
         return np.array(self.env.sim.get_state().flatten())
 
     def task_state(self) -> dict[str, np.ndarray]:
-        """Model-level episode randomness that the MuJoCo state does not hold (Square D2's peg)."""
-        if hasattr(self.env, "peg_pose"):
-            return {"peg_pose": np.asarray(self.env.peg_pose)}
-        return {}
+        """Model-level episode randomness that the MuJoCo state does not hold (e.g. Square D2's peg): the
+        task's ``episode_task_state()``, restored by :meth:`reset_to` through ``set_episode_task_state``."""
+        getter = getattr(self.env, "episode_task_state", None)
+        return {key: np.asarray(value) for key, value in getter().items()} if getter else {}
 
     def reset_to(self, state: np.ndarray, task_state: dict[str, np.ndarray] | None = None) -> dict[str, np.ndarray]:
         """Set the simulator to a flattened state (and task state), re-initialise the controller."""
-        if task_state and "peg_pose" in task_state:
-            self.env.set_peg_pose(np.asarray(task_state["peg_pose"]))
+        if task_state:
+            setter = getattr(self.env, "set_episode_task_state", None)
+            if setter is None:
+                raise ConfigError(f"task {self.task!r} has no model-level task state, got keys {sorted(task_state)}")
+            setter({key: np.asarray(value) for key, value in task_state.items()})
         self.env.sim.set_state_from_flattened(np.asarray(state, dtype=np.float64))
         self.env.sim.forward()
         for robot in self.env.robots:

@@ -165,6 +165,15 @@ class Square_D2(NutAssemblySquare):
         model.body_pos[model.body_name2id("peg2")][:2] = (-10.0, 0.0)
         self.sim.forward()
 
+    def episode_task_state(self) -> dict[str, np.ndarray]:
+        """Episode randomness outside the MuJoCo state (see ``SimEnv.task_state``)."""
+        return {"peg_pose": self.peg_pose}
+
+    def set_episode_task_state(self, state: dict[str, np.ndarray]) -> None:
+        if set(state) != {"peg_pose"}:
+            raise ConfigError(f"Square_D2 task state needs exactly 'peg_pose', got keys {sorted(state)}")
+        self.set_peg_pose(state["peg_pose"])
+
     def _reset_internal(self) -> None:
         """Stock reset (places the nuts, hides the round one), then draw the peg and re-draw the
         square nut while it would overlap the peg."""
