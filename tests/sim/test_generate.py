@@ -39,6 +39,37 @@ def test_layout_is_robomimic(lift_file):
     assert seeds_of(lift_file) == [0, 1]
 
 
+def test_next_obs_is_the_observation_after_each_action(lift_file, tmp_path):
+    import shutil
+
+    moved = tmp_path / "elsewhere" / "renamed.hdf5"
+    moved.parent.mkdir()
+    shutil.copy(lift_file, moved)  # the image mapping must survive a move and a rename
+    with h5py.File(moved, "r") as f:
+        demo = f["data/demo_0"]
+        n = int(demo.attrs["num_samples"])
+        assert set(demo["next_obs"]) == set(demo["obs"])
+        for key in demo["obs"]:
+            obs, nxt = demo[f"obs/{key}"][()], demo[f"next_obs/{key}"][()]
+            assert nxt.shape == obs.shape and nxt.dtype == obs.dtype, key
+            np.testing.assert_array_equal(nxt[:-1], obs[1:], err_msg=key)
+        image = "robot0_eye_in_hand_image"
+        assert demo[f"next_obs/{image}"].is_virtual
+        np.testing.assert_array_equal(demo[f"next_obs/{image}"][n - 1], demo[f"final_obs/{image}"][0])
+        assert not np.array_equal(demo[f"next_obs/{image}"][n - 1], demo[f"obs/{image}"][n - 1])
+        # the last next observation is what the last action led to: replay that step
+        from isp.sim.env import make_env_from_args
+
+        env = make_env_from_args(f["data"].attrs["env_args"])
+        try:
+            env.reset_to(demo["states"][n - 1])
+            frame, _, _, info = env.step_env(demo["actions"][n - 1])
+            assert info["success"]
+            np.testing.assert_allclose(frame["eef_pos"], demo["next_obs/robot0_eef_pos"][n - 1], atol=1e-3)
+        finally:
+            env.close()
+
+
 def test_data_pipeline_reads_the_file(lift_file):
     from isp.data import build_datasets
     from isp.data.config import DataConfig

@@ -9,6 +9,9 @@ Layout (robomimic's, see reference.md section 5)::
         obs/robot0_eef_quat           (T, 4)  grip-site orientation xyzw (the controller frame)
         obs/robot0_eef_quat_hand      (T, 4)  robosuite's hand-body orientation xyzw
         obs/robot0_gripper_qpos       (T, 2), obs/robot0_joint_pos (T, 7), obs/object (T, d)
+        next_obs/<key>                (T, ...) the observation after each action (robomimic's); an
+                                      image key is a virtual dataset over obs/<key>[1:] and
+        final_obs/<image key>         (1, H, W, 3) the last frame, so images are stored once
         actions      (T, 7)  absolute [pos, rotvec, gripper] (robosuite's absolute OSC input)
         actions_10d  (T, 10) absolute [pos, R[:,0], R[:,1], gripper]
         states (T, S), rewards (T,), dones (T,)
@@ -141,16 +144,44 @@ def write_demo(data: h5py.Group, name: str, episode: Episode) -> None:
         group.attrs[key] = value
     obs = group.create_group("obs")
     for key, value in episode.obs.items():
-        if value.dtype == np.uint8 and value.ndim == 4:
+        if _is_image(value):
             obs.create_dataset(key, data=value, chunks=(1, *value.shape[1:]), **IMAGE_COMPRESSION)
         else:
             obs.create_dataset(key, data=value)
+    _write_next_obs(group, episode)
     group.create_dataset("actions", data=episode.actions)
     group.create_dataset("actions_10d", data=episode.actions_10d)
     group.create_dataset("states", data=episode.states)
     group.create_dataset("rewards", data=episode.rewards)
     group.create_dataset("dones", data=episode.dones)
     group.attrs["num_samples"] = episode.num_samples
+
+
+def _is_image(value: np.ndarray) -> bool:
+    return value.dtype == np.uint8 and value.ndim == 4
+
+
+def _write_next_obs(group: h5py.Group, episode: Episode) -> None:
+    """``next_obs/<key>[t] = obs/<key>[t + 1]``, the last row from ``episode.final_obs``.
+
+    Images are not stored twice: ``next_obs/<image key>`` is a virtual dataset whose first T - 1 rows
+    map to ``obs/<key>[1:]`` and whose last row maps to ``final_obs/<key>``, both in this file (the
+    source file "." keeps the mapping valid when the file is moved or renamed)."""
+    next_obs = group.create_group("next_obs")
+    for key, value in episode.obs.items():
+        if key not in episode.final_obs:
+            raise ISPError(f"demo of seed {episode.seed}: no final observation for key {key!r}")
+        last = np.asarray(episode.final_obs[key])[None]
+        if not _is_image(value):
+            next_obs.create_dataset(key, data=np.concatenate([value[1:], last]))
+            continue
+        final = group.create_dataset(f"final_obs/{key}", data=last, **IMAGE_COMPRESSION)
+        layout = h5py.VirtualLayout(shape=value.shape, dtype=value.dtype)
+        t = value.shape[0]
+        if t > 1:
+            layout[: t - 1] = h5py.VirtualSource(".", group[f"obs/{key}"].name, shape=value.shape)[1:]
+        layout[t - 1 :] = h5py.VirtualSource(".", final.name, shape=last.shape)
+        next_obs.create_virtual_dataset(key, layout)
 
 
 def generate(

@@ -26,7 +26,10 @@ OBS_KEYS: dict[str, str] = {
 @dataclass
 class Episode:
     """A recorded episode: obs/<robomimic key> (T, ...), actions (T, 7), actions_10d (T, 10),
-    states (T, S), rewards (T,), dones (T,), plus the seed and model-level task state."""
+    states (T, S), rewards (T,), dones (T,), plus the seed and model-level task state.
+
+    ``final_obs/<key>`` (...) is the observation after the last action, so robomimic's
+    ``next_obs[t] = obs[t + 1]`` for t < T - 1 and ``next_obs[T - 1] = final_obs``."""
 
     seed: int
     success: bool
@@ -37,11 +40,22 @@ class Episode:
     rewards: np.ndarray
     dones: np.ndarray
     task_state: dict[str, np.ndarray] = field(default_factory=dict)
+    final_obs: dict[str, np.ndarray] = field(default_factory=dict)
     seconds: float = 0.0
 
     @property
     def num_samples(self) -> int:
         return int(self.actions.shape[0])
+
+
+def _observation(robosuite_obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """One step's observation under robomimic keys: images stay uint8, the rest float64 copies."""
+    values = {}
+    for key, source in OBS_KEYS.items():
+        if source in robosuite_obs:
+            value = np.array(robosuite_obs[source])
+            values[key] = value if value.dtype == np.uint8 else value.astype(np.float64)
+    return values
 
 
 def record_expert_episode(env: SimEnv, seed: int, expert=None) -> Episode:
@@ -58,10 +72,8 @@ def record_expert_episode(env: SimEnv, seed: int, expert=None) -> Episode:
     actions, actions10, states, rewards, dones = [], [], [], [], []
     success = False
     for _ in range(env.horizon):
-        for key, source in OBS_KEYS.items():
-            if source in env.last_obs:
-                value = np.array(env.last_obs[source])
-                obs_steps[key].append(value if value.dtype == np.uint8 else value.astype(np.float64))
+        for key, value in _observation(env.last_obs).items():
+            obs_steps[key].append(value)
         states.append(env.get_state())
         action = expert.act(frame)
         frame, reward, done, info = env.step(action)
@@ -83,5 +95,6 @@ def record_expert_episode(env: SimEnv, seed: int, expert=None) -> Episode:
         rewards=np.asarray(rewards, dtype=np.float64),
         dones=np.asarray(dones, dtype=np.int64),
         task_state=task_state,
+        final_obs=_observation(env.last_obs),
         seconds=time.perf_counter() - start,
     )
