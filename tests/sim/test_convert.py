@@ -96,8 +96,11 @@ def test_converted_actions_replay_to_success(delta_file, tmp_path):
     with h5py.File(dst, "r") as f:
         actions = f["data/demo_0/actions_10d"][()]
         actions7 = f["data/demo_0/actions"][()]
+        env_args = f["data"].attrs["env_args"]
     np.testing.assert_allclose(actions7[:, :3], actions[:, :3])
-    env = make_env("lift", render=False)
+    from isp.sim.env import make_env_from_args
+
+    env = make_env_from_args(env_args, render=False)  # the converted file names its environment
     try:
         env.reset(seed=4)
         np.testing.assert_allclose(env.get_state(), rows["states"][0])

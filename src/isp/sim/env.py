@@ -329,8 +329,8 @@ def env_kwargs_from_args(env_args: dict[str, Any] | str) -> dict[str, Any]:
 
     if isinstance(env_args, str):
         env_args = json.loads(env_args)
-    isp_args = env_args.get("isp")
-    if isp_args:
+    isp_args = env_args.get("isp") or {}
+    if "task" in isp_args:  # written by `isp generate` (a converted file only marks its conversion)
         return dict(
             task=isp_args["task"],
             image_size=int(isp_args["image_size"]),

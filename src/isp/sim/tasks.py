@@ -233,6 +233,8 @@ TASKS: dict[str, TaskSpec] = {
         TaskSpec("square_d2", "Square_D2", 400),
         TaskSpec("nut_assembly_d0", "NutAssembly", 500),
         TaskSpec("pick_place_d0", "PickPlace_D0", 1000),
+        TaskSpec("threading_d0", "Threading_D0", 400, tier=2, module="isp.sim.tasks_threading"),
+        TaskSpec("three_piece_assembly_d0", "ThreePieceAssembly_D0", 500, tier=2, module="isp.sim.tasks_three_piece"),
     )
 }
 
