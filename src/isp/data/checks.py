@@ -9,6 +9,7 @@ import numpy as np
 
 from isp.data.actions import controller_mode
 from isp.data.config import DEFAULT_OBS_KEYS
+from isp.data.convention import image_convention
 from isp.data.reader import (
     all_demo_names,
     data_group,
@@ -83,6 +84,7 @@ def inspect(path: str | os.PathLike, obs_keys: dict[str, str] | None = None) -> 
             "demo_keys": sorted(first.keys()),
             "obs": obs_info,
             "image_hw": list(layout.image_hw) if layout.image_hw else None,
+            "image_convention": list(image_convention("auto", env_args, path)),
             "masks": masks,
             "env_args": env_args,
         }

@@ -59,6 +59,11 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _convention_text(convention: str, why: str) -> str:
+    way = "upright" if convention == "opencv" else "upside down, flipped when loaded"
+    return f"{convention} ({way}): {why}"
+
+
 def _format_info(info: dict) -> str:
     lines = [
         f"file:      {info['path']}",
@@ -66,6 +71,7 @@ def _format_info(info: dict) -> str:
         f"demos:     {info['n_demos']}  steps: {info['n_steps']}  length min/mean/max: "
         f"{info['length_min']}/{info['length_mean']:.1f}/{info['length_max']}",
         f"actions:   {info['action_kind']}",
+        f"images:    {_convention_text(*info['image_convention'])}",
         f"demo keys: {', '.join(info['demo_keys'])}",
         "obs:",
     ]

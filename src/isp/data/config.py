@@ -17,6 +17,7 @@ DEFAULT_OBS_KEYS: dict[str, str] = {
 }
 
 ACTION_FORMATS = ("auto", "absolute")
+IMAGE_CONVENTIONS = ("auto", "opencv", "opengl")
 
 
 @dataclass
@@ -48,6 +49,9 @@ class DataConfig:
         cache_dir: where to keep a memory-mapped decoded cache; ``None`` = decode into memory.
         action_format: ``"auto"`` reads absolute/delta from ``env_args``; ``"absolute"`` asserts
             that 7-D actions are absolute for files that do not say (e.g. real-robot recordings).
+        image_convention: ``"auto"`` (see :func:`isp.data.convention.image_convention`: robosuite
+            files that do not state otherwise are upside down), ``"opencv"`` (stored upright) or
+            ``"opengl"`` (stored upside down: flipped vertically when decoded).
         seed: base seed of the augmentation randomness (``make_dataloader`` replaces it by its own).
     """
 
@@ -70,6 +74,7 @@ class DataConfig:
     workspace_center: tuple[float, float, float] = (0.0, 0.0, 0.8)
     cache_dir: str | os.PathLike | None = None
     action_format: str = "auto"
+    image_convention: str = "auto"
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -99,6 +104,8 @@ class DataConfig:
         self.workspace_center = tuple(float(v) for v in self.workspace_center)
         if self.action_format not in ACTION_FORMATS:
             raise ConfigError(f"DataConfig.action_format must be one of {ACTION_FORMATS}, got {self.action_format!r}")
+        if self.image_convention not in IMAGE_CONVENTIONS:
+            raise ConfigError(f"DataConfig.image_convention must be one of {IMAGE_CONVENTIONS}, got {self.image_convention!r}")
         for name in ("jitter_brightness", "jitter_contrast", "jitter_saturation"):
             if not 0.0 <= getattr(self, name) < 1.0:
                 raise ConfigError(f"DataConfig.{name} must be in [0, 1), got {getattr(self, name)}")

@@ -22,10 +22,11 @@ import numpy as np
 
 from isp.atomic import atomic_directory
 from isp.data.config import DataConfig
+from isp.data.convention import image_convention
 from isp.data.reader import open_hdf5, read_demo, scan_file, select_demos
 from isp.errors import ConfigError, DatasetError
 
-CACHE_VERSION = 1
+CACHE_VERSION = 2
 FLOAT_ARRAYS: dict[str, int] = {"eef_pos": 3, "eef_quat": 4, "gripper_qpos": 2, "action": 10}
 META_FILE = "meta.json"
 
@@ -39,6 +40,7 @@ class EpisodeStore:
     demo_names: list[str]
     source: str
     cache_path: str | None = None
+    image_convention: tuple[str, str] = ("opencv", "")  # how the file stored its images, and why
 
     @property
     def episode_starts(self) -> np.ndarray:
@@ -78,6 +80,7 @@ def cache_key(config: DataConfig) -> dict:
         "n_demos": config.n_demos,
         "filter_key": config.filter_key,
         "action_format": config.action_format,
+        "image_convention": config.image_convention,
     }
 
 
@@ -95,8 +98,8 @@ def load_store(config: DataConfig) -> EpisodeStore:
             arrays[name] = np.empty(shape, dtype)
             return arrays[name]
 
-        names, ends = _decode(config, allocate)
-        return EpisodeStore(arrays, ends, names, str(path))
+        names, ends, convention = _decode(config, allocate)
+        return EpisodeStore(arrays, ends, names, str(path), image_convention=convention)
     key = cache_key(config)
     digest = hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:16]
     directory = Path(config.cache_dir) / f"{path.stem}-{digest}"
@@ -107,17 +110,27 @@ def load_store(config: DataConfig) -> EpisodeStore:
         if meta is None:
             raise DatasetError(f"{directory}: the cache just written cannot be read back")
     return EpisodeStore(
-        _open_cache_arrays(directory), np.asarray(meta["episode_ends"], np.int64), list(meta["demo_names"]), str(path), str(directory)
+        _open_cache_arrays(directory),
+        np.asarray(meta["episode_ends"], np.int64),
+        list(meta["demo_names"]),
+        str(path),
+        str(directory),
+        tuple(meta["image_convention"]),
     )
 
 
-def _decode(config: DataConfig, allocate: Callable[[str, tuple[int, ...], np.dtype], np.ndarray]) -> tuple[list[str], np.ndarray]:
-    """Validate and decode the selected demos into arrays obtained from ``allocate``."""
+def _decode(
+    config: DataConfig, allocate: Callable[[str, tuple[int, ...], np.dtype], np.ndarray]
+) -> tuple[list[str], np.ndarray, tuple[str, str]]:
+    """Validate and decode the selected demos into arrays obtained from ``allocate``; upside-down
+    (OpenGL-convention) images are flipped upright. Returns (demo names, episode ends, convention)."""
     path = str(config.path)
     with open_hdf5(path) as f:
         names = select_demos(f, path, config.filter_key, config.n_demos)
         layout = scan_file(f, path, names, config.obs_keys, config.action_format)
         _raise_first(layout.problems, path)
+        convention = image_convention(config.image_convention, layout.env_args, path)
+        flip = convention[0] == "opengl"
         ends = np.cumsum(layout.lengths).astype(np.int64)
         n = int(ends[-1])
         h, w = layout.image_hw
@@ -129,11 +142,12 @@ def _decode(config: DataConfig, allocate: Callable[[str, tuple[int, ...], np.dty
             values, problems = read_demo(f, layout, name, config.obs_keys)
             _raise_first(problems, path)
             stop = start + length
-            out["image"][start:stop] = values["image"].transpose(0, 3, 1, 2)
+            image = values["image"][:, ::-1] if flip else values["image"]
+            out["image"][start:stop] = image.transpose(0, 3, 1, 2)
             for key in FLOAT_ARRAYS:
                 out[key][start:stop] = values[key]
             start = stop
-    return names, ends
+    return names, ends, convention
 
 
 def _raise_first(problems: list[str], path: str) -> None:
@@ -150,11 +164,11 @@ def _build_cache(config: DataConfig, directory: Path, key: dict) -> None:
             maps[name] = np.lib.format.open_memmap(tmp / f"{name}.npy", mode="w+", dtype=dtype, shape=shape)
             return maps[name]
 
-        names, ends = _decode(config, allocate)
+        names, ends, convention = _decode(config, allocate)
         for array in maps.values():
             array.flush()
         maps.clear()
-        meta = {"key": key, "demo_names": names, "episode_ends": ends.tolist()}
+        meta = {"key": key, "demo_names": names, "episode_ends": ends.tolist(), "image_convention": list(convention)}
         (tmp / META_FILE).write_text(json.dumps(meta))
 
 

@@ -80,6 +80,7 @@ def write_robomimic_file(
     next_obs: bool = False,
     compression: str | None = None,
     valid_fraction: float = 0.1,
+    image_convention: str | None = "opencv",
 ) -> Path:
     """Write a valid robomimic file and return its path.
 
@@ -93,6 +94,8 @@ def write_robomimic_file(
         delta: declare the controller as delta in ``env_args`` (the values stay absolute; this
             exercises the loader's refusal of delta files).
         env_args: replaces the generated ``env_args`` (``{}`` writes none).
+        image_convention: stated in the generated ``env_args["isp"]`` (``None``: not stated, as in
+            robomimic/MimicGen files, whose images the loader then flips).
         next_obs: also write ``next_obs/<key>`` (observations shifted by one step) as robomimic does.
         compression: h5py compression of every dataset (``"gzip"``, ``"lzf"`` or ``None``).
         valid_fraction: the last ``max(1, round(valid_fraction * n_demos))`` demos form
@@ -107,7 +110,10 @@ def write_robomimic_file(
     rng = np.random.default_rng(seed)
     h, w = (image_size, image_size) if isinstance(image_size, int) else image_size
     lo, hi = (length, length) if isinstance(length, int) else length
-    env_args = controller_env_args(delta=delta) if env_args is None else env_args
+    if env_args is None:
+        env_args = controller_env_args(delta=delta)
+        if image_convention is not None:
+            env_args["isp"] = {"image_convention": image_convention}
     names = [f"demo_{i}" for i in range(n_demos)]
     total = 0
     with h5py.File(path, "w") as f:

@@ -159,6 +159,8 @@ class Trainer:
             f"{self.n_demos} demos, {n_val} validation windows; normaliser centre {tuple(round(c, 3) for c in self.normalizer.center)}, "
             f"scale {self.normalizer.scale:.4f} m"
         )
+        convention, why = self.train_ds.store.image_convention
+        self.say(f"[train] images stored {'upright' if convention == 'opencv' else 'upside down (flipped upright)'}: {why}")
 
     def _loader(self, dataset: Dataset, batch: int) -> DataLoader:
         """Batches that depend on (seed, epoch) only (``loader.set_epoch``), split over processes.
