@@ -69,3 +69,19 @@ def test_success_needs_the_bar_centre_in_the_ring(env):
     assert not env.is_success() and task.reward() == 0.0
     _set_needle(env, ring + [0.0, 0.02, 0.013], 0.0)
     assert not env.is_success()
+
+
+@pytest.mark.parametrize("seed", [3, 41])
+def test_expert_threads_the_needle(env, seed):
+    from isp.sim.experts import make_expert
+
+    env.reset(seed=seed)
+    expert = make_expert(env)
+    expert.reset()
+    for _ in range(env.horizon):
+        _, _, done, info = env.step(expert.act())
+        if done:
+            break
+    assert info["success"]
+    # the tripod was not knocked over on the way
+    np.testing.assert_allclose(env.robosuite_env.ring_center()[:2], [0.0, -0.15], atol=0.005)

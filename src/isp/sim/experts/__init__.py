@@ -13,6 +13,7 @@ from isp.sim.experts.tasks import (
     StackExpert,
     StackThreeExpert,
 )
+from isp.sim.experts.threading_expert import ThreadingExpert
 
 EXPERTS: dict[str, type[WaypointExpert]] = {
     "lift": LiftExpert,
@@ -21,6 +22,7 @@ EXPERTS: dict[str, type[WaypointExpert]] = {
     "square_d2": SquareExpert,
     "nut_assembly_d0": NutAssemblyExpert,
     "pick_place_d0": PickPlaceExpert,
+    "threading_d0": ThreadingExpert,
 }
 
 
