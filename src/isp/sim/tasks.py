@@ -235,6 +235,7 @@ TASKS: dict[str, TaskSpec] = {
         TaskSpec("pick_place_d0", "PickPlace_D0", 1000),
         TaskSpec("threading_d0", "Threading_D0", 400, tier=2, module="isp.sim.tasks_threading"),
         TaskSpec("three_piece_assembly_d0", "ThreePieceAssembly_D0", 500, tier=2, module="isp.sim.tasks_three_piece"),
+        TaskSpec("hammer_cleanup_d1", "HammerCleanup_D1", 500, tier=2, module="isp.sim.tasks_hammer"),
     )
 }
 

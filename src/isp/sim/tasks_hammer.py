@@ -1,0 +1,358 @@
+"""MimicGen's HammerCleanup D1, rebuilt asset-free on robosuite 1.5: open a drawer, put the hammer in,
+close the drawer.
+
+Objects (primitive geoms only, robosuite's wood textures; sizes are half-lengths in metres):
+
+* hammer: robosuite's :class:`HammerObject` with MimicGen's arguments (box handle of half width
+  0.012 and length in [0.045, 0.05], head density ratio 1). Its sizes, density and friction are
+  drawn once from the environment's generator when the model is built (seeded by ``seed=``, so
+  every process builds the same hammer); which way its head faces is drawn at every reset.
+* cabinet (``CabinetObject``): MimicGen's drawer cabinet rebuilt from boxes. A fixed housing
+  0.236 x 0.224 x 0.13 (two side walls, back wall, floor, roof, two front posts) open towards the
+  cabinet's -y, and a drawer on a slide joint along the cabinet's y axis (range [-1, 0] m, 0 =
+  closed, negative = pulled out, damping 100, 7.85 kg as in MimicGen): a front panel, back and side
+  walls 0.028 high, the bottom plate ``CabinetObject_drawer_bottom`` (0.08 x 0.09 x 0.008) and a
+  handle bar along the cabinet's x axis (two cylinder stand-offs and a cylinder bar of radius
+  0.009) 0.16 m in front of the drawer's centre (site ``CabinetObject_drawer_handle``).
+
+Scene (MimicGen's): table 0.8 x 0.8 x 0.05 at (-0.2, 0, 0.9), table friction (0.6, 0.005, 1e-4).
+Initial state of D1 (uniform, relative to the table offset): the hammer at x in [-0.2, 0.2], y in
+[-0.25, -0.13], 0.02 m above the table, turned in [0, 2 pi) about its lying axis; the cabinet at x
+in [0, 0.2], y in [0.2, 0.3] with yaw in [-pi/6, pi/6], its base at height 0.905, drawer closed.
+
+The cabinet is a fixed body, so its pose is part of the model, not of the MuJoCo state: it is drawn
+from ``env.rng`` at every reset and exposed through :meth:`HammerCleanup_D1.episode_task_state`.
+Success (MimicGen's): the hammer touches the drawer's bottom plate and the drawer is closed (slide
+joint above -0.01 m).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from robosuite.environments.manipulation.manipulation_env import ManipulationEnv
+from robosuite.models.arenas import TableArena
+from robosuite.models.objects import CompositeBodyObject, CompositeObject, HammerObject
+from robosuite.models.tasks import ManipulationTask
+from robosuite.utils.mjcf_utils import CustomMaterial, find_elements, new_element
+from robosuite.utils.observables import Observable, sensor
+from robosuite.utils.placement_samplers import (
+    SequentialCompositeSampler,
+    UniformRandomSampler,
+)
+from robosuite.utils.transform_utils import convert_quat
+
+from isp.errors import ConfigError
+
+# (name, half size, position) of the housing's boxes, in the cabinet frame
+HOUSING_BOXES = (
+    ("left", (0.008, 0.112, 0.064), (-0.11, 0.0, 0.065)),
+    ("right", (0.008, 0.112, 0.064), (0.11, 0.0, 0.065)),
+    ("back", (0.102, 0.008, 0.064), (0.0, 0.092, 0.062)),
+    ("floor", (0.102, 0.102, 0.014), (0.0, -0.008, 0.004)),
+    ("roof", (0.102, 0.102, 0.008), (0.0, 0.01, 0.121)),
+    ("post_left", (0.012, 0.012, 0.064), (-0.102, -0.1, 0.065)),
+    ("post_right", (0.012, 0.012, 0.064), (0.102, -0.1, 0.065)),
+)
+# the drawer's boxes, in the drawer frame (its origin at DRAWER_POS in the cabinet frame)
+DRAWER_BOXES = (
+    ("front", (0.088, 0.010, 0.046), (0.0, -0.095, 0.007)),
+    ("back", (0.095, 0.008, 0.028), (0.0, 0.065, 0.008)),
+    ("left", (0.008, 0.084, 0.028), (-0.072, 0.0, 0.0)),
+    ("right", (0.008, 0.084, 0.028), (0.072, 0.0, 0.0)),
+    ("bottom", (0.08, 0.09, 0.008), (0.0, 0.0, -0.04)),
+)
+DRAWER_POS = (0.0, -0.01, 0.076)
+HANDLE_RADIUS = 0.009
+HANDLE_POS = (0.0, -0.16, 0.04)  # centre of the handle bar in the drawer frame
+HANDLE_HALF_LENGTH = 0.05 + HANDLE_RADIUS  # the bar spans the stand-offs' outer faces
+STANDOFF_HALF_LENGTH = 0.03
+STANDOFF_X = 0.05
+DRAWER_MASS = 7.85398  # MimicGen's drawer inertial (its geometry is nearly massless)
+DRAWER_DAMPING = 100.0
+DRAWER_RANGE = (-1.0, 0.0)
+CLOSED_ABOVE = -0.01  # slide joint position (m) above which the drawer counts as closed
+CABINET_Z = 0.905  # height of the cabinet's base (MimicGen fixes it)
+
+_ALONG_Y = (np.cos(np.pi / 4), np.sin(np.pi / 4), 0.0, 0.0)  # (w, x, y, z): cylinder axis z -> y
+_ALONG_X = (np.cos(np.pi / 4), 0.0, np.sin(np.pi / 4), 0.0)  # cylinder axis z -> x
+
+
+def _material(texture: str, name: str) -> CustomMaterial:
+    return CustomMaterial(
+        texture=texture,
+        tex_name=name,
+        mat_name=f"{name}_mat",
+        tex_attrib={"type": "cube"},
+        mat_attrib={"texrepeat": "1 1", "specular": "0.4", "shininess": "0.1"},
+    )
+
+
+def _composite(name: str, geoms: list[tuple[str, str, tuple, tuple, tuple]], material: CustomMaterial, half: tuple, sites=None):
+    """A jointless CompositeObject of (name, type, size, position, quat) geoms, positions about its origin."""
+    obj = CompositeObject(
+        name=name,
+        total_size=half,
+        geom_types=[g[1] for g in geoms],
+        geom_sizes=[g[2] for g in geoms],
+        geom_locations=[g[3] for g in geoms],
+        geom_quats=[g[4] for g in geoms],
+        geom_names=[g[0] for g in geoms],
+        geom_materials=[material.mat_attrib["name"]] * len(geoms),
+        density=100.0,
+        locations_relative_to_center=True,
+        joints=None,
+        sites=sites,
+    )
+    obj.append_material(material)
+    return obj
+
+
+class CabinetObject(CompositeBodyObject):
+    """A fixed box housing with a drawer on a slide joint (see the module docstring)."""
+
+    def __init__(self, name: str = "CabinetObject"):
+        identity = (1.0, 0.0, 0.0, 0.0)
+        housing = _composite(
+            "housing",
+            [(n, "box", s, p, identity) for n, s, p in HOUSING_BOXES],
+            _material("WoodRed", "cabinet_wood"),
+            half=(0.118, 0.112, 0.065),
+        )
+        handle = [
+            ("handle_left", "cylinder", (HANDLE_RADIUS, STANDOFF_HALF_LENGTH), (-STANDOFF_X, -0.13, 0.04), _ALONG_Y),
+            ("handle_right", "cylinder", (HANDLE_RADIUS, STANDOFF_HALF_LENGTH), (STANDOFF_X, -0.13, 0.04), _ALONG_Y),
+            ("handle_bar", "cylinder", (HANDLE_RADIUS, HANDLE_HALF_LENGTH), HANDLE_POS, _ALONG_X),
+        ]
+        drawer = _composite(
+            "drawer",
+            [(n, "box", s, p, identity) for n, s, p in DRAWER_BOXES] + handle,
+            _material("WoodLight", "drawer_wood"),
+            half=(0.095, 0.17, 0.053),
+            sites=[{"name": "handle", "pos": " ".join(str(v) for v in HANDLE_POS), "size": "0.005", "rgba": "0 0 0 0"}],
+        )
+        slide = {
+            "name": "slide",
+            "type": "slide",
+            "axis": "0 1 0",
+            "limited": "true",
+            "range": f"{DRAWER_RANGE[0]} {DRAWER_RANGE[1]}",
+            "damping": str(DRAWER_DAMPING),
+        }
+        super().__init__(
+            name=name,
+            objects=[housing, drawer],
+            object_locations=[(0.0, 0.0, 0.0), DRAWER_POS],
+            object_parents=[None, housing.root_body],
+            joints=None,
+            body_joints={drawer.root_body: [slide]},
+        )
+        body = find_elements(root=self._obj, tags="body", attribs={"name": self.drawer_body}, return_first=True)
+        body.insert(0, new_element("inertial", name=None, pos="0 0 0", mass=str(DRAWER_MASS), diaginertia="0.05 0.05 0.05"))
+
+    @property
+    def drawer_body(self) -> str:
+        return self.naming_prefix + "drawer_root"
+
+    @property
+    def housing_body(self) -> str:
+        return self.naming_prefix + "housing_root"
+
+    @property
+    def bottom_geom(self) -> str:
+        return self.naming_prefix + "drawer_bottom"
+
+    @property
+    def handle_site(self) -> str:
+        return self.naming_prefix + "drawer_handle"
+
+    # the placement sampler's footprint of the cabinet (MimicGen's values)
+    @property
+    def bottom_offset(self) -> np.ndarray:
+        return np.array([0.0, 0.0, -0.065])
+
+    @property
+    def top_offset(self) -> np.ndarray:
+        return np.array([0.0, 0.0, 0.065])
+
+    @property
+    def horizontal_radius(self) -> float:
+        return 0.15
+
+
+class HammerCleanup_D1(ManipulationEnv):
+    """Open the drawer, put the hammer in, close the drawer (MimicGen's HammerCleanup D1)."""
+
+    TABLE_FULL_SIZE = (0.8, 0.8, 0.05)
+    TABLE_OFFSET = np.array((-0.2, 0.0, 0.9))
+    TABLE_FRICTION = (0.6, 0.005, 0.0001)
+    HAMMER_X, HAMMER_Y, HAMMER_ROTATION = (-0.2, 0.2), (-0.25, -0.13), (0.0, 2 * np.pi)
+    CABINET_X, CABINET_Y, CABINET_ROTATION = (0.0, 0.2), (0.2, 0.3), (-np.pi / 6, np.pi / 6)
+
+    def __init__(
+        self,
+        robots,
+        use_object_obs: bool = True,
+        reward_scale: float | None = 1.0,
+        reward_shaping: bool = False,
+        initialization_noise="default",
+        **kwargs: Any,
+    ):
+        if "placement_initializer" in kwargs:
+            raise ConfigError("HammerCleanup_D1 defines its own placement initializer")
+        if reward_shaping:
+            raise ConfigError("HammerCleanup_D1 has only the sparse reward (reward_shaping=False)")
+        self.table_full_size = self.TABLE_FULL_SIZE
+        self.table_offset = self.TABLE_OFFSET
+        self.use_object_obs = use_object_obs
+        self.reward_scale = reward_scale
+        self.reward_shaping = False
+        self.placement_initializer = None
+        super().__init__(robots=robots, initialization_noise=initialization_noise, **kwargs)
+
+    # ------------------------------------------------------------------ model
+    def _load_model(self) -> None:
+        super()._load_model()
+        robot = self.robots[0].robot_model
+        robot.set_base_xpos(robot.base_xpos_offset["table"](self.table_full_size[0]))
+        arena = TableArena(table_full_size=self.table_full_size, table_offset=self.table_offset, table_friction=self.TABLE_FRICTION)
+        arena.set_origin([0, 0, 0])
+        self.hammer = HammerObject(
+            name="hammer", handle_length=(0.045, 0.05), handle_radius=(0.012, 0.012), head_density_ratio=1.0, rng=self.rng
+        )
+        self.cabinet = CabinetObject("CabinetObject")
+        self.placement_initializer = SequentialCompositeSampler(name="ObjectSampler")
+        for name, obj, x, y, rotation, axis, z_offset in (
+            ("hammer", self.hammer, self.HAMMER_X, self.HAMMER_Y, self.HAMMER_ROTATION, "y", 0.02),
+            ("drawer", self.cabinet, self.CABINET_X, self.CABINET_Y, self.CABINET_ROTATION, "z", 0.03),
+        ):
+            # the hammer's lying pose is its init_quat: turning it about the sampler's y turns it on the table
+            self.placement_initializer.append_sampler(
+                UniformRandomSampler(
+                    name=f"ObjectSampler-{name}",
+                    mujoco_objects=obj,
+                    x_range=x,
+                    y_range=y,
+                    rotation=rotation,
+                    rotation_axis=axis,
+                    ensure_object_boundary_in_range=False,
+                    ensure_valid_placement=True,
+                    reference_pos=self.table_offset,
+                    z_offset=z_offset,
+                    rng=self.rng,
+                )
+            )
+        self.model = ManipulationTask(
+            mujoco_arena=arena,
+            mujoco_robots=[r.robot_model for r in self.robots],
+            mujoco_objects=[self.hammer, self.cabinet],
+        )
+
+    def _setup_references(self) -> None:
+        super()._setup_references()
+        model = self.sim.model
+        self.hammer_body_id = model.body_name2id(self.hammer.root_body)
+        self.cabinet_body_id = model.body_name2id(self.cabinet.root_body)
+        self.drawer_body_id = model.body_name2id(self.cabinet.drawer_body)
+        self.drawer_qpos_addr = model.get_joint_qpos_addr(self.cabinet.joints[0])
+        self.handle_site_id = model.site_name2id(self.cabinet.handle_site)
+        quat = model.body_quat[self.cabinet_body_id]  # wxyz, a rotation about z only
+        self._cabinet_pose = np.array([*model.body_pos[self.cabinet_body_id], 2 * np.arctan2(quat[3], quat[0])])
+
+    def _setup_observables(self):
+        observables = super()._setup_observables()
+        if not self.use_object_obs:
+            return observables
+        data = self.sim.data
+
+        @sensor(modality="object")
+        def hammer_pos(obs_cache):
+            return np.array(data.body_xpos[self.hammer_body_id])
+
+        @sensor(modality="object")
+        def hammer_quat(obs_cache):
+            return convert_quat(np.array(data.body_xquat[self.hammer_body_id]), to="xyzw")
+
+        @sensor(modality="object")
+        def cabinet_pos(obs_cache):
+            return np.array(data.body_xpos[self.cabinet_body_id])
+
+        @sensor(modality="object")
+        def cabinet_quat(obs_cache):
+            return convert_quat(np.array(data.body_xquat[self.cabinet_body_id]), to="xyzw")
+
+        @sensor(modality="object")
+        def drawer_handle_pos(obs_cache):
+            return np.array(data.site_xpos[self.handle_site_id])
+
+        @sensor(modality="object")
+        def drawer_joint_pos(obs_cache):
+            return np.array([self.drawer_qpos])
+
+        sensors = [hammer_pos, hammer_quat, cabinet_pos, cabinet_quat, drawer_handle_pos, drawer_joint_pos]
+        arm_prefixes = self._get_arm_prefixes(self.robots[0], include_robot_name=False)
+        full_prefixes = self._get_arm_prefixes(self.robots[0])
+        sensors += [
+            self._get_obj_eef_sensor(full, "hammer_pos", f"{arm}gripper_to_hammer_pos", "object")
+            for arm, full in zip(arm_prefixes, full_prefixes)
+        ]
+        for s in sensors:
+            observables[s.__name__] = Observable(name=s.__name__, sensor=s, sampling_rate=self.control_freq)
+        return observables
+
+    # ------------------------------------------------------------------ episode state
+    @property
+    def drawer_qpos(self) -> float:
+        """The drawer's slide joint (m): 0 closed, negative pulled out."""
+        return float(self.sim.data.qpos[self.drawer_qpos_addr])
+
+    @property
+    def cabinet_pose(self) -> np.ndarray:
+        """(4,) [x, y, z, yaw] of the cabinet in the world, as last set (the model holds it as a quaternion)."""
+        return self._cabinet_pose.copy()
+
+    def set_cabinet_pose(self, pose: np.ndarray) -> None:
+        pose = np.array(pose, dtype=np.float64)
+        if pose.shape != (4,) or not np.all(np.isfinite(pose)):
+            raise ConfigError(f"HammerCleanup_D1 cabinet_pose: expected a finite (4,) [x, y, z, yaw], got shape {pose.shape}")
+        self._cabinet_pose = pose
+        self.sim.model.body_pos[self.cabinet_body_id] = pose[:3]
+        self.sim.model.body_quat[self.cabinet_body_id] = [np.cos(pose[3] / 2), 0.0, 0.0, np.sin(pose[3] / 2)]
+        self.sim.forward()
+
+    def episode_task_state(self) -> dict[str, np.ndarray]:
+        """Episode randomness outside the MuJoCo state (see ``SimEnv.task_state``)."""
+        return {"cabinet_pose": self.cabinet_pose}
+
+    def set_episode_task_state(self, state: dict[str, np.ndarray]) -> None:
+        if set(state) != {"cabinet_pose"}:
+            raise ConfigError(f"HammerCleanup_D1 task state needs exactly 'cabinet_pose', got keys {sorted(state)}")
+        self.set_cabinet_pose(state["cabinet_pose"])
+
+    def _reset_internal(self) -> None:
+        """Stock reset (drawer closed), then the hammer on its free joint and the cabinet's model pose."""
+        super()._reset_internal()
+        if self.deterministic_reset:
+            return
+        for pos, quat, obj in self.placement_initializer.sample().values():
+            if obj is self.cabinet:
+                yaw = 2 * np.arctan2(quat[3], quat[0])
+                self.set_cabinet_pose(np.array([pos[0], pos[1], CABINET_Z, yaw]))
+            else:
+                self.sim.data.set_joint_qpos(obj.joints[0], np.concatenate([np.array(pos), np.array(quat)]))
+        self.sim.forward()
+
+    # ------------------------------------------------------------------ task
+    def hammer_in_drawer(self) -> bool:
+        return bool(self.check_contact(self.cabinet.bottom_geom, self.hammer))
+
+    def drawer_closed(self) -> bool:
+        return self.drawer_qpos > CLOSED_ABOVE
+
+    def reward(self, action=None) -> float:
+        return float(self._check_success()) * (self.reward_scale or 1.0)
+
+    def _check_success(self) -> bool:
+        """The hammer touches the drawer's bottom plate and the drawer is closed."""
+        return self.hammer_in_drawer() and self.drawer_closed()
