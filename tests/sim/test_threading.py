@@ -71,6 +71,27 @@ def test_success_needs_the_bar_centre_in_the_ring(env):
     assert not env.is_success()
 
 
+def _bar_touches_ring(env) -> bool:
+    task = env.robosuite_env
+    ring = set(task.ring_geom_ids.tolist())
+    data = task.sim.data
+    return any(
+        {int(c.geom1), int(c.geom2)} & ring and task.needle_geom_id in (int(c.geom1), int(c.geom2)) for c in data.contact[: data.ncon]
+    )
+
+
+def test_the_hole_leaves_3mm_around_the_bar(env):
+    """The ring is solid: a 16 mm square hole around the 10 mm bar, so the bar is free within 3 mm."""
+    env.reset(seed=0)
+    ring = env.robosuite_env.ring_center()
+    for offset, touches in ((0.0, False), (0.002, False), (0.004, True), (-0.004, True)):
+        for axis in (0, 2):  # across the hole horizontally and vertically
+            shift = np.zeros(3)
+            shift[axis] = offset
+            _set_needle(env, ring + [0.0, 0.02, 0.0] + shift, 0.0)
+            assert _bar_touches_ring(env) == touches, (offset, axis)
+
+
 @pytest.mark.parametrize("seed", [3, 41])
 def test_expert_threads_the_needle(env, seed):
     from isp.sim.experts import make_expert

@@ -20,7 +20,7 @@ size) of the ring's centre.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 from robosuite.environments.manipulation.manipulation_env import ManipulationEnv
@@ -29,7 +29,10 @@ from robosuite.models.objects import CompositeObject
 from robosuite.models.tasks import ManipulationTask
 from robosuite.utils.mjcf_utils import CustomMaterial
 from robosuite.utils.observables import Observable, sensor
-from robosuite.utils.placement_samplers import SequentialCompositeSampler, UniformRandomSampler
+from robosuite.utils.placement_samplers import (
+    SequentialCompositeSampler,
+    UniformRandomSampler,
+)
 from robosuite.utils.transform_utils import convert_quat
 
 from isp.errors import ConfigError
@@ -139,8 +142,8 @@ class Threading_D0(ManipulationEnv):
 
     Sparse reward: ``reward_scale`` on success, else 0 (``reward_shaping`` has no dense term)."""
 
-    NEEDLE = {"x": (-0.2, -0.05), "y": (0.15, 0.25), "yaw": (-2 * np.pi / 3, -np.pi / 3)}
-    TRIPOD = {"x": (0.0, 0.0), "y": (-0.15, -0.15), "yaw": (np.pi / 2, np.pi / 2)}
+    NEEDLE: ClassVar[dict[str, tuple[float, float]]] = {"x": (-0.2, -0.05), "y": (0.15, 0.25), "yaw": (-2 * np.pi / 3, -np.pi / 3)}
+    TRIPOD: ClassVar[dict[str, tuple[float, float]]] = {"x": (0.0, 0.0), "y": (-0.15, -0.15), "yaw": (np.pi / 2, np.pi / 2)}
 
     def __init__(
         self,
@@ -150,6 +153,7 @@ class Threading_D0(ManipulationEnv):
         use_object_obs: bool = True,
         reward_scale: float | None = 1.0,
         reward_shaping: bool = False,
+        initialization_noise="default",
         **kwargs: Any,
     ):
         if "placement_initializer" in kwargs:
@@ -161,7 +165,7 @@ class Threading_D0(ManipulationEnv):
         self.reward_shaping = reward_shaping
         self.use_object_obs = use_object_obs
         self.placement_initializer = None
-        super().__init__(robots=robots, **kwargs)
+        super().__init__(robots=robots, initialization_noise=initialization_noise, **kwargs)
 
     # ------------------------------------------------------------------ model
     def _load_model(self) -> None:
