@@ -132,3 +132,48 @@ def test_bad_inputs(tmp_path, delta_file):
         convert_to_absolute(broken, tmp_path / "out.hdf5", progress=False)
     assert not (tmp_path / "out.hdf5").exists()
     assert main(["convert-delta", str(broken), str(tmp_path / "out.hdf5"), "--no-progress"]) == 2
+
+
+def test_mimicgen_style_file_with_a_different_model(delta_file, tmp_path):
+    """A robosuite-1.4 file as MimicGen ships it: flat OSC_POSE controller with control_delta, no
+    'isp' entry, and states of a model with more objects than ours (extra qpos/qvel columns)."""
+    src, rows = delta_file
+    with h5py.File(src, "r") as f:
+        demo = f["data/demo_0"]
+        actions, states = demo["actions"][()], demo["states"][()]
+        eef_pos, eef_quat = demo["obs/robot0_eef_pos"][()], demo["obs/robot0_eef_quat"][()]
+    nq = make_env("lift", render=False).robosuite_env.sim.model.nq
+    extra = np.full((len(states), 7), 0.3)  # another free-jointed object's qpos, inserted after ours
+    foreign_states = np.concatenate([states[:, : 1 + nq], extra, states[:, 1 + nq :], extra[:, :6]], 1)
+    env_args = {
+        "env_name": "Lift",
+        "type": 1,
+        "env_version": "1.4.1",
+        "env_kwargs": {
+            "robots": ["Panda"],
+            "controller_configs": {
+                "type": "OSC_POSE", "input_max": 1, "input_min": -1, "output_max": OUTPUT_MAX.tolist(),
+                "output_min": (-OUTPUT_MAX).tolist(), "kp": 150, "control_delta": True, "uncouple_pos_ori": True,
+            },
+        },
+    }
+    path = tmp_path / "mimicgen_like.hdf5"
+    with h5py.File(path, "w") as f:
+        data = f.create_group("data")
+        data.attrs["env_args"] = json.dumps(env_args)
+        demo = data.create_group("demo_7")
+        demo.attrs["num_samples"] = len(actions)
+        demo.attrs["model_file"] = "<mujoco/>"  # MimicGen keeps each demo's model XML: copied, not used
+        demo.create_dataset("actions", data=actions)
+        demo.create_dataset("states", data=foreign_states)
+        demo.create_dataset("obs/robot0_eef_pos", data=eef_pos)
+        demo.create_dataset("obs/robot0_eef_quat", data=eef_quat)
+    out = tmp_path / "abs.hdf5"
+    convert_to_absolute(path, out, progress=False)
+    with h5py.File(out, "r") as f:
+        demo = f["data/demo_7"]
+        np.testing.assert_allclose(demo["actions_10d"][:, :3], rows["goals"], atol=1e-9)
+        np.testing.assert_array_equal(demo["states"][()], foreign_states)
+        assert demo.attrs["model_file"] == "<mujoco/>"
+        converted = json.loads(f["data"].attrs["env_args"])
+        assert converted["env_kwargs"]["controller_configs"]["control_delta"] is False

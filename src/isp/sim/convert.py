@@ -122,15 +122,22 @@ class StateReplayer:
         self.site = robot.eef_site_id["right"]
         self.hand = self.sim.model.body_name2id(robot.robot_model.eef_name["right"] if isinstance(robot.robot_model.eef_name, dict) else robot.robot_model.eef_name)
         self.base = self.sim.model.body_name2id(robot.robot_model.root_body)
-        self.state_size = 1 + self.sim.model.nq + self.sim.model.nv
+        # the grip-site pose depends only on the robot's joints, which robosuite puts first in qpos
+        # (arm, then gripper): only those entries of a state are used, so a file recorded in a model
+        # whose objects differ from ours (robosuite 1.4, MimicGen's own assets) still converts
+        joints = [*robot._ref_joint_pos_indexes, *robot._ref_gripper_joint_pos_indexes["right"]]
+        if list(joints) != list(range(len(joints))):
+            raise DatasetError(f"{path}: the robot's joints are not the first entries of qpos ({joints}); cannot replay states")
+        self.n_robot_qpos = len(joints)
         self.sim.forward()
         hand_rot = np.array(self.sim.data.body_xmat[self.hand]).reshape(3, 3)
         site_rot = np.array(self.sim.data.site_xmat[self.site]).reshape(3, 3)
         self.hand_to_site = hand_rot.T @ site_rot  # C in R_site = R_hand C
 
     def site_pose(self, state: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """State -> grip-site position (3,), rotation (3, 3), base rotation (3, 3)."""
-        self.sim.set_state_from_flattened(np.asarray(state, dtype=np.float64))
+        """State [time, qpos, qvel] -> grip-site position (3,), rotation (3, 3), base rotation (3, 3);
+        only the robot's joint positions ``state[1 : 1 + n_robot_qpos]`` are read."""
+        self.sim.data.qpos[: self.n_robot_qpos] = np.asarray(state[1 : 1 + self.n_robot_qpos], dtype=np.float64)
         self.sim.forward()
         data = self.sim.data
         return (
@@ -227,10 +234,10 @@ def _convert_demo(demo: h5py.Group, data: h5py.Group, name: str, scaling: DeltaS
     actions, states = np.asarray(demo["actions"], dtype=np.float64), np.asarray(demo["states"], dtype=np.float64)
     if actions.ndim != 2 or actions.shape[1] != 7:
         raise DatasetError(f"{path}: data/{name}/actions: expected shape (T, 7) delta OSC actions, got {actions.shape}")
-    if states.ndim != 2 or states.shape[0] != actions.shape[0] or states.shape[1] != replayer.state_size:
+    if states.ndim != 2 or states.shape[0] != actions.shape[0] or states.shape[1] < 1 + replayer.n_robot_qpos:
         raise DatasetError(
-            f"{path}: data/{name}/states: expected shape ({actions.shape[0]}, {replayer.state_size}) for this task's model, "
-            f"got {states.shape}"
+            f"{path}: data/{name}/states: expected shape ({actions.shape[0]}, >= {1 + replayer.n_robot_qpos}) "
+            f"[time, robot joints, ...], got {states.shape}"
         )
     if not (np.all(np.isfinite(actions)) and np.all(np.isfinite(states))):
         raise DatasetError(f"{path}: data/{name}: actions or states contain NaN or inf")
