@@ -113,3 +113,18 @@ def test_success_when_assembled_and_not_in_near_misses(env):
     _settle(env)
     assert not inner._get_partial_task_metrics()["first_piece_assembled"]
     assert not inner._check_success()
+
+
+@pytest.mark.parametrize("seed", [1, 5])
+def test_expert_assembles_the_three_pieces(env, seed):
+    from isp.sim.experts import make_expert
+
+    expert = make_expert(env)
+    env.reset(seed=seed)
+    expert.reset()
+    for _ in range(env.horizon):
+        _, _, done, info = env.step(expert.act())
+        if done:
+            break
+    assert info["success"], f"seed {seed}: expert failed within {env.horizon} steps"
+    assert env.timestep < env.horizon

@@ -14,6 +14,7 @@ from isp.sim.experts.tasks import (
     StackThreeExpert,
 )
 from isp.sim.experts.threading_expert import ThreadingExpert
+from isp.sim.experts.three_piece_expert import ThreePieceAssemblyExpert
 
 EXPERTS: dict[str, type[WaypointExpert]] = {
     "lift": LiftExpert,
@@ -23,6 +24,7 @@ EXPERTS: dict[str, type[WaypointExpert]] = {
     "nut_assembly_d0": NutAssemblyExpert,
     "pick_place_d0": PickPlaceExpert,
     "threading_d0": ThreadingExpert,
+    "three_piece_assembly_d0": ThreePieceAssemblyExpert,
 }
 
 
