@@ -23,9 +23,14 @@ HANDLE_GRASP = 0.062  # piece 2's handle spans +0.04..+0.08
 
 class ThreePieceAssemblyExpert(PrimitiveExpert):
     keep_wrist_neutral = True
+    approach = 0.05  # m above a grasp point before descending (the pieces stand alone: no need for more)
+    close_steps = 10
     hover = 0.03  # m above the entry height where a piece is lined up first
     clearance = 0.012  # m between a piece's bottom and what it is lowered onto, at the entry height
     align_tries = 3
+    slow_down, slow_speed = 0.05, 0.3  # the last 5 cm of a carry at 30% speed
+    push_speed = 0.5
+    settle_tol, settle_steps = 0.0005, 4  # m per step, steps in a row: see wait_settled  # from the entry down to the goal
 
     def piece(self, name: str) -> tuple[np.ndarray, float]:
         """(body origin (3,), yaw) of ``base``, ``piece_1`` or ``piece_2``."""
@@ -47,34 +52,59 @@ class ThreePieceAssemblyExpert(PrimitiveExpert):
 
         yield from self.grasp(locate)
 
-    def insert(self, name: str, goal: np.ndarray, entry: float, goal_yaw: float, order: int) -> Iterator[Move]:
+    def insert(
+        self, name: str, goal: np.ndarray, entry: float, goal_yaw: float, order: int, tol: tuple[float, float]
+    ) -> Iterator[Move]:
         """Carry the grasped piece ``name`` so that its origin ends at ``goal`` (3,) with its yaw at
         ``goal_yaw`` mod 2 pi / order; ``entry`` is the origin height at which the piece's bottom is just
-        above whatever it must go into or over."""
+        above whatever it must go into or over; ``tol`` = (across, along) the piece's local y axis (m),
+        the x-y error allowed before the last descent."""
         root = getattr(self.env.robosuite_env, name).root_body
         pos, _ = self.piece(name)
         hand, _ = self.env.eef_pose()
         above = np.array([goal[0], goal[1], entry + self.hover])
         yield from self.lift_to(hand[2] + (above[2] - pos[2]))
-        yield from self.carry(root, above, goal_yaw, order)
-        for _ in range(self.align_tries):
-            yield from self.wait_still()
-            if self._aligned(name, above[:2], 0.002):
-                break
-            yield from self.carry(root, above, goal_yaw, order, speed=0.5)
+        # fast most of the way at ``hover`` above the entry, then slowly down to it over the last
+        # ``slow_down`` metres (a fast stop makes the hand sway)
+        pos, _ = self.piece(name)
+        distance = float(np.linalg.norm(above - pos))
+        if distance > self.slow_down:
+            yield from self.carry(root, above + (pos - above) * (self.slow_down / distance), goal_yaw, order)
         at_entry = np.array([goal[0], goal[1], entry])
-        yield from self.carry(root, at_entry, goal_yaw, order, speed=0.4)
+        yield from self.carry(root, at_entry, goal_yaw, order, speed=self.slow_speed)
         for _ in range(self.align_tries):
-            yield from self.wait_still()
-            if self._aligned(name, goal[:2], 0.0015):
+            yield from self.wait_settled()
+            if self._aligned(name, goal[:2], tol):
                 break
             yield from self.carry(root, at_entry, goal_yaw, order, speed=0.3)
-        yield from self.carry(root, goal, goal_yaw, order, settle=4, speed=0.3)
+        yield from self.carry(root, goal, goal_yaw, order, settle=4, speed=self.push_speed)
         yield from self.wait_still()
         yield from self.release(retreat=0.08)
 
-    def _aligned(self, name: str, xy: np.ndarray, tol: float) -> bool:
-        return bool(np.linalg.norm(self.piece(name)[0][:2] - xy) < tol)
+    def wait_settled(self, max_steps: int = 40, tol: float | None = None, still_steps: int | None = None) -> Iterator[Move]:
+        """Hold the command until the grip site has moved less than ``tol`` metres per step for
+        ``still_steps`` steps in a row. Carrying a piece, the hand sways slowly about its target (a
+        period of about 2 s, up to 1 cm); :meth:`wait_still`'s two still steps can be a turning point."""
+        tol = self.settle_tol if tol is None else tol
+        still_steps = self.settle_steps if still_steps is None else still_steps
+        previous, _ = self.env.eef_pose()
+        still = 0
+        for _ in range(max_steps):
+            pos, rot = self.target
+            yield Move(pos, rot, self._gripper)
+            current, _ = self.env.eef_pose()
+            still = still + 1 if np.linalg.norm(current - previous) < tol else 0
+            if still >= still_steps:
+                return
+            previous = current
+
+    def _aligned(self, name: str, xy: np.ndarray, tol: tuple[float, float]) -> bool:
+        """The piece's origin within ``tol`` = (across, along its local y axis) of ``xy``."""
+        pos, rot = self.body_pose(getattr(self.env.robosuite_env, name).root_body)
+        error = pos[:2] - xy
+        along = rot[:2, 1] / max(float(np.linalg.norm(rot[:2, 1])), 1e-9)
+        across = np.array([-along[1], along[0]])
+        return bool(abs(error @ across) < tol[0] and abs(error @ along) < tol[1])
 
     def plan(self) -> Iterator[Move]:
         base, base_yaw = self.piece("base")
@@ -84,12 +114,12 @@ class ThreePieceAssemblyExpert(PrimitiveExpert):
         # piece 1 (plate 0.034 m thick, origin 0.051 above its bottom) into the hole, onto the table
         yield from self.pick_piece_1()
         goal_1 = np.array([base[0], base[1], table + 0.051 + 0.002])
-        yield from self.insert("piece_1", goal_1, base_top + self.clearance + 0.051, base_yaw, 4)
+        yield from self.insert("piece_1", goal_1, base_top + self.clearance + 0.051, base_yaw, 4, tol=(0.0025, 0.0025))
 
         # piece 2 (legs 0.08 m tall, origin 0.08 above its bottom) over the ridge (top 0.102 above the table)
         yield from self.pick_piece_2()
         piece_1, piece_1_yaw = self.piece("piece_1")
         goal_2 = np.array([piece_1[0], piece_1[1], base_top + 0.08 + 0.002])
         ridge_top = piece_1[2] + 0.051
-        yield from self.insert("piece_2", goal_2, ridge_top + self.clearance + 0.08, piece_1_yaw, 2)
+        yield from self.insert("piece_2", goal_2, ridge_top + self.clearance + 0.08, piece_1_yaw, 2, tol=(0.0012, 0.005))
         yield from self.lift_to(self.target[0][2] + 0.03, settle=20)
