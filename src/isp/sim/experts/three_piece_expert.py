@@ -1,10 +1,12 @@
 """Scripted expert of ThreePieceAssembly D0: piece 1 into the base's hole, then piece 2 over its ridge.
 
-Piece 1 is grasped by its ridge (fingers across it), piece 2 by its handle cube. Each piece is
-carried high, brought over its goal, lined up there by re-measuring the piece itself (the carry
-corrects for the controller's tracking error and any slip in the grasp), lowered to just above
-the entry, lined up again, and pushed home slowly before the gripper opens. The tolerances are
-tight: 6 mm per side for the plate in the hole, 3 mm per side for the ridge in piece 2's slot.
+Piece 1 is grasped by its ridge (fingers across it, the palm above the ridge's top), piece 2 by its
+handle cube. Each piece is lifted, carried fast towards its goal and slowly over the last centimetres
+down to its entry height (bottom just above the hole or the ridge), lined up there by re-measuring
+the piece itself (each carry corrects for the controller's tracking error and any slip in the
+grasp) once the arm has stopped swaying, pushed home and released. The play is 6 mm per side for the
+plate in the hole and 3 mm per side for the ridge in piece 2's slot (across the ridge; along it the
+slot is open), so the tolerances before the last descent are 2.5 mm, and 1.2 mm across / 5 mm along.
 """
 
 from __future__ import annotations
@@ -25,12 +27,12 @@ class ThreePieceAssemblyExpert(PrimitiveExpert):
     keep_wrist_neutral = True
     approach = 0.05  # m above a grasp point before descending (the pieces stand alone: no need for more)
     close_steps = 10
-    hover = 0.03  # m above the entry height where a piece is lined up first
-    clearance = 0.012  # m between a piece's bottom and what it is lowered onto, at the entry height
-    align_tries = 3
-    slow_down, slow_speed = 0.05, 0.3  # the last 5 cm of a carry at 30% speed
-    push_speed = 0.5
-    settle_tol, settle_steps = 0.0005, 4  # m per step, steps in a row: see wait_settled  # from the entry down to the goal
+    hover = 0.03  # m above the entry height at which a piece is carried over its goal
+    clearance = 0.012  # m between a piece's bottom and what it goes into or over, at the entry height
+    align_tries = 3  # corrections at the entry height
+    slow_down, slow_speed = 0.05, 0.3  # the last 5 cm of a carry (down to the entry) at 30% speed
+    push_speed = 0.5  # from the entry down to the goal
+    settle_tol, settle_steps = 0.0005, 4  # m per step, steps in a row: see wait_settled
 
     def piece(self, name: str) -> tuple[np.ndarray, float]:
         """(body origin (3,), yaw) of ``base``, ``piece_1`` or ``piece_2``."""
