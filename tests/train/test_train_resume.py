@@ -75,3 +75,28 @@ def test_kill_and_resume_matches_uninterrupted_run(tmp_path):
 
     again = run_cli("train", "--resume", str(killed))
     assert again.returncode == 2 and "has finished" in again.stderr
+
+
+def test_time_limited_session_resumes_inside_the_epoch(tmp_path):
+    """A session stopped by train.time_limit_min is not finished: --resume continues it from inside the
+    epoch and ends with the weights of a run that was never stopped."""
+    data = make_dataset(tmp_path / "demos.hdf5", n_demos=6)
+    args = [a for a in ARGS if not a.startswith("train.epochs")] + ["train.epochs=2", "train.checkpoint_every=2"]
+    common = ["train", "--policy", "tiny_diffusion", "--dataset", str(data), *args]
+    straight = tmp_path / "straight"
+    assert run_cli(*common, "--out", str(straight)).returncode == 0
+
+    stopped = tmp_path / "stopped"
+    first = run_cli(*common, "train.time_limit_min=1e-6", "--out", str(stopped))  # stops after its first step
+    assert first.returncode == 0, first.stderr[-2000:]
+    assert "time limit" in first.stdout and "isp train --resume" in first.stdout
+    state = json.loads((stopped / "checkpoints/latest/training_state.json").read_text())["state"]
+    assert state["step"] == 1 and state["epoch"] == 0 and not state["finished"]
+    assert "stopped at its time limit" in (stopped / "report.md").read_text()
+
+    resumed = run_cli("train", "--resume", str(stopped), "train.time_limit_min=600")
+    assert resumed.returncode == 0, resumed.stderr[-2000:]
+    a, b = _final_state(straight), _final_state(stopped)
+    mismatched = [k for k in a if not torch.equal(a[k], b[k])]
+    assert set(a) == set(b) and not mismatched, f"{len(mismatched)} tensors differ, e.g. {mismatched[:5]}"
+    assert json.loads((stopped / "checkpoints/latest/training_state.json").read_text())["state"]["finished"]

@@ -57,7 +57,8 @@ class TrainConfig:
         lr_warmup_steps: linear warm-up steps of the schedule.
         epochs: passes over the training windows; None = max(1, round(60000 / n_demos)).
         max_steps: stop after this many optimiser steps (the schedule is sized to it); None = no cap.
-        time_limit_min: stop (checkpoint, evaluate, report) once this much wall time has passed.
+        time_limit_min: stop (checkpoint, evaluate, report) once this session has trained this many
+            minutes; the run is not finished and ``isp train --resume`` continues it, for as long again.
         ema: keep an exponential moving average of the weights (checkpoints and rollouts use it).
         ema_power, ema_max_decay: the EMA warm-up schedule (see :mod:`isp.policies.ema`).
         grad_clip: clip the gradient norm to this value; None = no clipping (as in the paper).

@@ -75,7 +75,7 @@ def format_duration(seconds: float) -> str:
 
 
 def write_report(run_dir: str | Path, status: str = "running", extra: dict[str, Any] | None = None) -> Path:
-    """Write ``report.md`` (and its plots) for ``run_dir``; ``status`` is "running" or "finished"."""
+    """Write ``report.md`` (and its plots) for ``run_dir``; ``status``: "running", "finished" or "stopped at its time limit"."""
     run_dir = Path(run_dir)
     config = json.loads((run_dir / "config.json").read_text())
     records = read_metrics(run_dir)

@@ -4,20 +4,23 @@ One epoch is one pass over the training windows in an order drawn from (seed, ep
 At the end of an epoch come, in this order: validation loss (every ``val_every`` epochs), a
 simulator evaluation of the EMA policy (every ``rollout_every`` epochs), the ``latest``
 checkpoint (every ``checkpoint_every`` epochs and after every evaluation), the top-k copy, and
-the report. Checkpoints therefore sit on epoch boundaries, and a resumed run restores the
-weights, optimiser, scheduler, EMA, RNG states (torch, numpy, python; of every process) and
-counters of that boundary and continues exactly as the uninterrupted run would have.
+the report. Checkpoints therefore sit on epoch boundaries, except the one written when a session
+stops at ``train.time_limit_min`` (inside an epoch). A resumed run restores the weights, optimiser,
+scheduler, EMA, RNG states (torch, numpy, python; of every process) and counters of its checkpoint
+and continues exactly as the uninterrupted run would have (inside an epoch, by skipping the
+batches already trained).
 Validation and evaluation run under saved-and-restored RNG states, so they never change the
 training's random stream.
 """
 
 from __future__ import annotations
 
+import itertools
 import math
 import os
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -125,7 +128,12 @@ class Trainer:
             self._echo(message)
 
     def elapsed(self) -> float:
-        return self.elapsed_before + time.perf_counter() - self._t0
+        """Wall time of the run over all its sessions."""
+        return self.elapsed_before + self.session_elapsed()
+
+    def session_elapsed(self) -> float:
+        """Wall time of this session (what ``train.time_limit_min`` limits)."""
+        return time.perf_counter() - self._t0
 
     # ----- set-up ------------------------------------------------------------------------------
     def _on_main(self, action: Callable[[], Any]) -> None:
@@ -478,14 +486,14 @@ class Trainer:
     def _train_epoch(self, module: nn.Module, epoch: int) -> bool:
         """One pass over the data; True when training must stop (step cap or time limit)."""
         tc, ctx = self.train_cfg, self.ctx
-        self.train_loader.set_epoch(epoch)
+        batches = self._epoch_batches(epoch)
         self.policy.train()
         running = torch.zeros((), dtype=torch.float64, device=self.device)
         epoch_sum = torch.zeros((), dtype=torch.float64, device=self.device)
         n_running = n_epoch = 0
         t_log = time.perf_counter()
         steps_at_log = self.step
-        for batch in self.train_loader:
+        for batch in batches:
             batch = to_device(batch, self.device)
             loss = module(batch)
             self.optimizer.zero_grad(set_to_none=True)
@@ -510,7 +518,7 @@ class Trainer:
                 rate = (self.step - steps_at_log) * tc.batch_size / max(now - t_log, 1e-9)
                 lr = self.scheduler.get_last_lr()[0]
                 if tc.time_limit_min is not None:  # the bar's end (and ETA): the steps the time limit allows
-                    left_s = max(60 * tc.time_limit_min - self.elapsed(), 0.0)
+                    left_s = max(60 * tc.time_limit_min - self.session_elapsed(), 0.0)
                     reachable = self.step + int(left_s * rate / tc.batch_size)
                     self._bar.total = max(self.step, min(self.total_steps, reachable))
                 self._bar.set_postfix(loss=f"{mean:.4f}", lr=f"{lr:.2e}", samples_s=f"{rate:.1f}", epoch=epoch + 1, refresh=False)
@@ -520,14 +528,30 @@ class Trainer:
                 n_running, t_log, steps_at_log = 0, now, self.step
             stop = self.step >= self.total_steps
             if tc.time_limit_min is not None and not stop:
-                stop = dist_utils.broadcast_flag(self.elapsed() >= 60 * tc.time_limit_min, ctx, self.device)
+                stop = dist_utils.broadcast_flag(self.session_elapsed() >= 60 * tc.time_limit_min, ctx, self.device)
                 if stop:
-                    self.report_info["stopped"] = f"time limit of {tc.time_limit_min:g} min reached at step {self.step}"
+                    self._time_stopped = True
+                    self.report_info["stopped"] = (
+                        f"time limit of {tc.time_limit_min:g} min reached at step {self.step}; "
+                        f"continue with `isp train --resume {self.run_dir}`"
+                    )
                     self.say(f"[train] {self.report_info['stopped']}")
             if stop:
                 break
         self._epoch_loss = float(epoch_sum) / max(n_epoch, 1)
         return stop or self.step >= self.total_steps
+
+    def _epoch_batches(self, epoch: int) -> Iterable[Any]:
+        """The batches of ``epoch`` still to train: all of them, or after a resume inside the epoch
+        (a run stopped by its time limit) those the interrupted session had not reached."""
+        done = self.step - epoch * self.steps_per_epoch
+        if not 0 <= done < self.steps_per_epoch:
+            raise CheckpointError(f"{self.run_dir}: step {self.step} is not inside epoch {epoch + 1} ({self.steps_per_epoch} steps each)")
+        self.train_loader.set_epoch(epoch)
+        # the DistributedSampler cannot start mid-epoch: load and skip the batches already trained
+        return itertools.islice(self.train_loader, done, None) if done else self.train_loader
+
+    _time_stopped = False  # this session stopped at train.time_limit_min (the run is not finished)
 
     def _end_of_epoch(self, epoch: int, final: bool, partial: bool) -> None:
         tc = self.train_cfg
@@ -548,11 +572,12 @@ class Trainer:
                 self.logger.log("eval", self.step, epoch, self.elapsed(), evaluated)
             admitted, dropped = self.top_k.admit(done, evaluated["eval/success_rate"])
         if rollout or final or done % tc.checkpoint_every == 0:
-            path = self._save_latest(finished=final)
+            path = self._save_latest(finished=final and not self._time_stopped)
             if self.ctx.is_main:
                 self.top_k.materialize(admitted, dropped, path)
         if self.ctx.is_main and (rollout or final):
-            write_report(self.run_dir, status="finished" if final else "running",
+            status = "running" if not final else ("stopped at its time limit" if self._time_stopped else "finished")
+            write_report(self.run_dir, status=status,
                          extra={**self.report_info, "wall_time_s": self.elapsed()})
 
     _last_success: float | None = None
