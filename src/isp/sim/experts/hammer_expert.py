@@ -1,0 +1,230 @@
+"""Scripted expert of HammerCleanup D1: open the drawer, put the hammer in, close the drawer.
+
+Frames: the cabinet's yaw ``psi``; the drawer slides along the cabinet's y axis ``a = Rz(psi) e_y``
+(pulled out along ``-a``, slide joint ``q <= 0``). The plan:
+
+1. grasp the handle bar (fingers closing along ``a``, across the bar), pull along ``-a`` until the
+   drawer is ``open_to`` out (re-grasping while it has not followed far enough), release, rise;
+2. grasp the hammer by the middle of its handle (fingers along the head's axis, across the handle);
+3. carry it over the exposed part of the drawer with the head's axis along the cabinet's x axis
+   (so the hand, which is long along the finger axis, stays clear of the cabinet's roof), lower it
+   onto the drawer's bottom, release, rise;
+4. grasp the handle bar again and push along ``+a`` past the closed position (the joint limit stops
+   the drawer), which ends the episode on success.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+
+import numpy as np
+
+from isp.sim.experts.base import (
+    CLOSE,
+    OPEN,
+    Move,
+    closest_symmetric_yaw,
+    gripper_yaw,
+    rot_z,
+    wrap,
+    yaw_of,
+)
+from isp.sim.experts.tasks import PrimitiveExpert
+
+# drawer geometry (drawer frame, metres; see isp.sim.tasks_hammer)
+BOTTOM_TOP = -0.04 + 0.008  # top face of the bottom plate
+INTERIOR_BACK = 0.065 - 0.008  # inner face of the back wall
+INTERIOR_FRONT = -0.095 + 0.010  # inner face of the front panel
+ROOF_FRONT = -0.092 - (-0.01)  # the roof's front edge, drawer frame when closed (cabinet y -0.092)
+HANDLE_RADIUS = 0.009
+FINGER_HALF = 0.012  # about half the thickness of the closed fingers along the closing axis
+
+
+class HammerCleanupExpert(PrimitiveExpert):
+    open_to = -0.125  # m of slide: leaves about 12 cm of the drawer's inside exposed (the stop is at ~-0.145)
+    open_enough = -0.105
+    pull_tries = 3
+    push_past = 0.02  # m beyond the closed position
+    pull_speed = 0.8
+    handle_approach = 0.05  # m above the bar before descending onto it
+    handle_close_steps = 8
+    push_offset = 0.035  # m outward of the bar: where the closed fingers come down before pushing
+    handle_offset = 0.004  # m: grip centre this far outward of the bar (more room for the inner finger)
+    carry_z = 1.10  # hand height while carrying the hammer over the drawer's front (its top at 1.034)
+    clear_radius = 0.42  # m from the robot's base (horizontally) before lifting the hammer high
+    hammer_grip_lift = 0.004  # m above the hammer's origin (the handle's centre)
+    release_gap = 0.006  # m between the hammer and the drawer's bottom when released
+    hover = 0.12  # m above the drop point before the final, vertical descent
+
+    # -------------------------------------------------------------- scene
+    @property
+    def task(self):
+        return self.env.robosuite_env
+
+    def drawer_axis(self) -> np.ndarray:
+        """(3,) the cabinet's y axis in the world (the drawer is pulled out along its negative)."""
+        rot = np.array(self.sim.data.body_xmat[self.task.cabinet_body_id]).reshape(3, 3)
+        return rot[:, 1]
+
+    def cabinet_yaw(self) -> float:
+        return yaw_of(np.array(self.sim.data.body_xmat[self.task.cabinet_body_id]).reshape(3, 3))
+
+    def handle(self) -> np.ndarray:
+        return np.array(self.sim.data.site_xpos[self.task.handle_site_id])
+
+    def hammer_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.body_pose(self.task.hammer.root_body)
+
+    def wrist(self) -> float:
+        """The arm's last joint (rad; range about +-2.9): the hand's yaw about its approach axis."""
+        robot = self.task.robots[0]
+        return float(self.sim.data.qpos[robot._ref_joint_pos_indexes[-1]])
+
+    def grasp_yaw(self, object_yaw: float, order: int, pos: np.ndarray | None = None) -> float:
+        """Of the symmetric grasp yaws, the one that brings the last joint nearest its centre: four grasps
+        and a turn in one episode would otherwise drive it into its limit."""
+        centre = gripper_yaw(self.env.eef_pose()[1]) + self.wrist()
+        return closest_symmetric_yaw(object_yaw, order, centre)
+
+    # -------------------------------------------------------------- drawer
+    def grasp_handle(self) -> Iterator[Move]:
+        """The bar is fixed and thick enough to forgive a centimetre: over it (servoed: the inner finger
+        passes 3 mm from the drawer's front), down, close; the full grasp (with retries) only if the
+        fingers closed on nothing. The grip is centred ``handle_offset`` outward of the bar."""
+        yaw = self.grasp_yaw(self.cabinet_yaw(), 2)
+
+        def locate() -> tuple[np.ndarray, float]:
+            # fingers (site x = Rz(yaw) e_y) along the drawer's axis, i.e. across the bar
+            point = self.handle() - self.handle_offset * self.drawer_axis()
+            return point, closest_symmetric_yaw(self.cabinet_yaw(), 2, yaw)
+
+        point, yaw = locate()
+        rot = self.approach_rotation(point, yaw)
+        above = point + [0.0, 0.0, self.handle_approach]
+        yield Move(above, rot, OPEN)
+        yield from self.servo(above, rot, OPEN, iterations=2)
+        offset = self.target[0] - above
+        offset[2] = 0.0
+        yield Move(point + offset, rot, OPEN, settle=2, speed=0.7)
+        yield from self.wait_still(max_steps=12, tol=0.002)
+        yield Move(self.target[0], rot, CLOSE, settle=self.handle_close_steps)
+        yield from self.wait_fingers(max_steps=10)
+        if not self.holding():
+            yield Move(self.target[0] + [0.0, 0.0, self.handle_approach], rot, OPEN, settle=4)
+            yield from self.grasp(locate, approach=self.handle_approach)
+
+    def slide(self, goal_q: float) -> Iterator[Move]:
+        """With the handle grasped, move the hand along the drawer's axis by ``goal_q - q``."""
+        pos, rot = self.target
+        shift = (goal_q - self.task.drawer_qpos) * self.drawer_axis()
+        yield Move(pos + shift, rot, CLOSE, settle=2, speed=self.pull_speed)
+        yield from self.wait_still()
+
+    def let_go(self, rise: float = 0.08) -> Iterator[Move]:
+        pos, rot = self.target
+        yield Move(pos, rot, OPEN, settle=self.open_steps)
+        yield Move(pos + [0.0, 0.0, rise], rot, OPEN, settle=1)
+
+    def open_drawer(self) -> Iterator[Move]:
+        for _ in range(self.pull_tries):
+            yield from self.grasp_handle()
+            yield from self.slide(self.open_to)
+            yield from self.let_go()
+            if self.task.drawer_qpos < self.open_enough:
+                return
+
+    def push_handle(self) -> Iterator[Move]:
+        """Closed fingers against the outer side of the bar (they close on the way there), pushed along
+        ``+a`` past the closed position: the joint limit stops the drawer."""
+        yaw = self.grasp_yaw(self.cabinet_yaw(), 2)
+        point = self.handle() - self.push_offset * self.drawer_axis()
+        rot = self.approach_rotation(point, yaw)
+        above = point + [0.0, 0.0, self.handle_approach]
+        yield Move(above, rot, CLOSE)
+        yield from self.servo(above, rot, CLOSE, iterations=1)
+        offset = self.target[0] - above
+        offset[2] = 0.0
+        yield Move(point + offset, rot, CLOSE, settle=2, speed=0.7)
+        yield from self.wait_still(max_steps=10, tol=0.003)
+        pos, rot = self.target
+        travel = self.push_offset - HANDLE_RADIUS - FINGER_HALF + (self.push_past - self.task.drawer_qpos)
+        yield Move(pos + travel * self.drawer_axis(), rot, CLOSE, settle=2, speed=self.pull_speed)
+        yield from self.wait_still()
+
+    def close_drawer(self) -> Iterator[Move]:
+        for _ in range(self.pull_tries):
+            yield from self.push_handle()
+            if self.task.drawer_closed():
+                return
+            pos, rot = self.target
+            yield Move(pos + [0.0, 0.0, self.handle_approach], rot, CLOSE)
+
+    # -------------------------------------------------------------- hammer
+    def pick_hammer(self) -> Iterator[Move]:
+        chosen: list[float] = []
+
+        def locate() -> tuple[np.ndarray, float]:
+            pos, rot = self.hammer_pose()
+            # fingers along the head's axis (the hammer's x), across the handle, a little high (the
+            # fingertips reach about 1 cm below the grip site and the handle is 1 mm above the table). The yaw
+            # is chosen once: later looks only follow the hammer (no flip to the other symmetric grasp)
+            yaw = yaw_of(rot) - np.pi / 2
+            chosen.append(closest_symmetric_yaw(yaw, 2, chosen[0]) if chosen else self.grasp_yaw(yaw, 2, pos))
+            return pos + [0.0, 0.0, self.hammer_grip_lift], chosen[-1]
+
+        yield from self.grasp(locate)
+
+    def drop_point(self, turn: float) -> np.ndarray:
+        """World goal of the hammer's origin after turning it by ``turn``: the centre of its footprint
+        over the centre of the drawer's exposed inside, just above the bottom."""
+        task = self.task
+        q = task.drawer_qpos
+        exposed_front, exposed_back = INTERIOR_FRONT, min(INTERIOR_BACK, ROOF_FRONT - q)
+        centre_y = 0.5 * (exposed_front + exposed_back)
+        pos, rot = np.array(self.sim.data.body_xpos[task.drawer_body_id]), np.array(
+            self.sim.data.body_xmat[task.drawer_body_id]
+        ).reshape(3, 3)
+        hammer = task.hammer
+        half_thickness = hammer.head_halfsize  # the head is the hammer's thickest part (lying on its side)
+        centre = pos + rot @ np.array([0.0, centre_y, BOTTOM_TOP + half_thickness + self.release_gap])
+        # the footprint spans the hammer's z from -L/2 (handle end) to L/2 + 2h (head top)
+        _, hammer_rot = self.hammer_pose()
+        along = rot_z(turn) @ hammer_rot[:, 2]
+        along[2] = 0.0
+        return centre - hammer.head_halfsize * along
+
+    def place_hammer(self) -> Iterator[Move]:
+        body = self.task.hammer.root_body
+        # near the robot's base the arm cannot lift a downward hand (its elbow folds to its limit):
+        # off the table, then out to ``clear_radius`` from the base, then up
+        pos, rot = self.target
+        yield Move(pos + [0.0, 0.0, 0.04], rot, CLOSE, settle=1)
+        radial, distance = self._radial(pos)
+        if distance < self.clear_radius:
+            pos, rot = self.target
+            out = pos.copy()
+            out[:2] += (self.clear_radius - distance) * radial
+            yield Move(out, rot, CLOSE, settle=1)
+        yield from self.lift_to(self.carry_z)
+        yield from self.wait_still(max_steps=15, tol=0.003)
+        # the head's axis along the cabinet's x: of the two such turns, the one leaving the wrist joint
+        # nearest its centre (turning the hand by t about z moves the joint by about -t)
+        _, hammer_rot = self.hammer_pose()
+        turn = wrap(self.cabinet_yaw() - yaw_of(hammer_rot))
+        turn = min((turn, wrap(turn + np.pi)), key=lambda t: abs(self.wrist() - t))
+        goal_yaw = yaw_of(hammer_rot) + turn
+        goal = self.drop_point(turn)
+        above = goal + [0.0, 0.0, self.hover]
+        # order 1 with the chosen goal yaw: carry turns by exactly ``turn``
+        yield from self.carry(body, above, goal_yaw, 1)
+        yield from self.wait_still()
+        yield from self.carry(body, self.drop_point(0.0), goal_yaw, 1, settle=3, speed=0.4)
+        yield from self.wait_still()
+        yield from self.let_go(rise=0.1)
+
+    # -------------------------------------------------------------- plan
+    def plan(self) -> Iterator[Move]:
+        yield from self.open_drawer()
+        yield from self.pick_hammer()
+        yield from self.place_hammer()
+        yield from self.close_drawer()
