@@ -66,3 +66,17 @@ def test_bad_conventions_are_one_line_errors():
         DataConfig(path="x.hdf5", image_convention="upside-down")
     with pytest.raises(DatasetError, match=r"f.hdf5: data/env_args: isp.image_convention 'sideways'"):
         image_convention("auto", {"type": 1, "isp": {"image_convention": "sideways"}}, "f.hdf5")
+
+
+def test_camera_pipeline_is_applied_when_decoding(tmp_path):
+    from isp.data.camera import CameraPipeline
+
+    path = write_robomimic_file(tmp_path / "real.hdf5", n_demos=1, length=70, image_size=(20, 24))
+    raw = stored_images(path)
+    images, _ = decoded_images(path, tmp_path / "cache", camera_crop=16, camera_resize=8)
+    assert images.shape == (70, 8, 8, 3)
+    np.testing.assert_array_equal(images, CameraPipeline(crop=16, resize=8)(raw))
+    with pytest.raises(DatasetError, match=r"real.hdf5: obs/robot0_eye_in_hand_image: .*smaller than the camera crop 32x32"):
+        decoded_images(path, camera_crop=32)
+    with pytest.raises(ConfigError, match="camera pipeline"):
+        DataConfig(path="x.hdf5", camera_resize=0)

@@ -45,3 +45,17 @@ def test_bad_frames_are_refused(key, value, match):
     frame = dict(_frame(1), **{key: value})
     with pytest.raises(ValueError, match=match):
         agent.act(frame)
+
+
+def test_camera_pipeline_runs_on_every_frame_before_the_history():
+    from isp.data.camera import CameraPipeline
+
+    camera = CameraPipeline(crop=12, resize=9)
+    agent = PolicyAgent(base.make_policy("test_linear", preset="tiny", n_obs_steps=2), camera=camera)
+    raw = np.random.default_rng(0).integers(0, 256, (16, 16, 3), dtype=np.uint8)
+    agent.observe(dict(_frame(1), image=raw))
+    agent.act(dict(_frame(2), image=raw[::-1].copy()))
+    images = agent.observation()["image"][0].permute(0, 2, 3, 1).numpy()
+    assert images.shape == (2, 9, 9, 3)
+    np.testing.assert_array_equal(images[0], camera(raw))
+    np.testing.assert_array_equal(images[1], camera(raw[::-1].copy()))

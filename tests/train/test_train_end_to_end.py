@@ -14,13 +14,15 @@ from isp.data.synthetic import write_robomimic_file
 
 @pytest.mark.slow
 def test_train_checkpoint_load_predict_eval(tmp_path, capsys):
-    data = write_robomimic_file(tmp_path / "lift.hdf5", n_demos=3, length=(12, 14), image_size=48, seed=1)
+    # raw 64x64 frames through the camera pipeline (crop 56, resize 48); the simulator's 84x84 frames
+    # at evaluation go through the same pipeline, stored with the checkpoint
+    data = write_robomimic_file(tmp_path / "lift.hdf5", n_demos=3, length=(12, 14), image_size=64, seed=1)
     run_dir = tmp_path / "run"
     code = main([
         "train", "--policy", "isp_so2", "--preset", "tiny", "--dataset", str(data), "--out", str(run_dir), "--device", "cpu",
         "train.max_steps=2", "train.batch_size=4", "train.num_workers=0", "train.progress=false", "data.val_fraction=0.34",
         "train.rollout_every=1", "train.n_eval_episodes=1", "train.eval_horizon=8", "train.eval_videos=1",
-        "policy.num_inference_steps=2",
+        "policy.num_inference_steps=2", "data.camera_crop=56", "data.camera_resize=48",
     ])
     out = capsys.readouterr().out
     assert code == 0, out[-3000:]
@@ -41,6 +43,8 @@ def test_train_checkpoint_load_predict_eval(tmp_path, capsys):
     policy = isp.load_policy(run_dir / "checkpoints/latest", expected_policy="isp_so2")
     state = json.loads((run_dir / "checkpoints/latest/training_state.json").read_text())["state"]
     assert state["step"] == 2 and state["finished"]
+    metadata = json.loads((run_dir / "checkpoints/latest/config.json").read_text())["metadata"]
+    assert metadata["camera"] == {"crop": 56, "resize": 48, "interpolation": "area"}
     assert float(policy.normalizer_scale) != 1.0
     c = policy.config
     obs = {

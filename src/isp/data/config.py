@@ -6,6 +6,7 @@ import dataclasses
 import os
 from dataclasses import dataclass, field
 
+from isp.data.camera import CameraPipeline
 from isp.errors import ConfigError
 
 #: our observation key -> robomimic key (robosuite naming)
@@ -49,6 +50,10 @@ class DataConfig:
         cache_dir: where to keep a memory-mapped decoded cache; ``None`` = decode into memory.
         action_format: ``"auto"`` reads absolute/delta from ``env_args``; ``"absolute"`` asserts
             that 7-D actions are absolute for files that do not say (e.g. real-robot recordings).
+        camera_crop, camera_resize, camera_interpolation: the camera pipeline
+            (:class:`isp.data.camera.CameraPipeline`: centre crop, then resize) applied to every image
+            when it is decoded; training stores it in the checkpoints, and ``isp serve`` and the
+            evaluation runner apply it to raw frames, so training and deployment see the same pixels.
         image_convention: ``"auto"`` (see :func:`isp.data.convention.image_convention`: robosuite
             files that do not state otherwise are upside down), ``"opencv"`` (stored upright) or
             ``"opengl"`` (stored upside down: flipped vertically when decoded).
@@ -75,6 +80,9 @@ class DataConfig:
     cache_dir: str | os.PathLike | None = None
     action_format: str = "auto"
     image_convention: str = "auto"
+    camera_crop: int | None = None
+    camera_resize: int | None = None
+    camera_interpolation: str = "area"
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -106,9 +114,14 @@ class DataConfig:
             raise ConfigError(f"DataConfig.action_format must be one of {ACTION_FORMATS}, got {self.action_format!r}")
         if self.image_convention not in IMAGE_CONVENTIONS:
             raise ConfigError(f"DataConfig.image_convention must be one of {IMAGE_CONVENTIONS}, got {self.image_convention!r}")
+        self.camera  # validates the camera pipeline's fields
         for name in ("jitter_brightness", "jitter_contrast", "jitter_saturation"):
             if not 0.0 <= getattr(self, name) < 1.0:
                 raise ConfigError(f"DataConfig.{name} must be in [0, 1), got {getattr(self, name)}")
+
+    @property
+    def camera(self) -> CameraPipeline:
+        return CameraPipeline(crop=self.camera_crop, resize=self.camera_resize, interpolation=self.camera_interpolation)
 
     @property
     def resolved_pad_after(self) -> int:

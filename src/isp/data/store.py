@@ -29,6 +29,7 @@ from isp.errors import ConfigError, DatasetError
 CACHE_VERSION = 2
 FLOAT_ARRAYS: dict[str, int] = {"eef_pos": 3, "eef_quat": 4, "gripper_qpos": 2, "action": 10}
 META_FILE = "meta.json"
+CAMERA_CHUNK = 64  # frames per call of the camera pipeline while decoding
 
 
 @dataclass
@@ -81,6 +82,7 @@ def cache_key(config: DataConfig) -> dict:
         "filter_key": config.filter_key,
         "action_format": config.action_format,
         "image_convention": config.image_convention,
+        "camera": config.camera.to_dict(),
     }
 
 
@@ -131,9 +133,14 @@ def _decode(
         _raise_first(layout.problems, path)
         convention = image_convention(config.image_convention, layout.env_args, path)
         flip = convention[0] == "opengl"
+        camera = config.camera
+        try:
+            camera.check_input((*layout.image_hw, 3))
+        except ValueError as exc:
+            raise DatasetError(f"{path}: obs/{config.obs_keys['image']}: {exc} (data.camera_crop)") from None
         ends = np.cumsum(layout.lengths).astype(np.int64)
         n = int(ends[-1])
-        h, w = layout.image_hw
+        h, w = camera.output_size(*layout.image_hw)
         out = {"image": allocate("image", (n, 3, h, w), np.dtype(np.uint8))}
         for key, dim in FLOAT_ARRAYS.items():
             out[key] = allocate(key, (n, dim), np.dtype(np.float32))
@@ -143,7 +150,9 @@ def _decode(
             _raise_first(problems, path)
             stop = start + length
             image = values["image"][:, ::-1] if flip else values["image"]
-            out["image"][start:stop] = image.transpose(0, 3, 1, 2)
+            for t in range(0, length, CAMERA_CHUNK):  # bounded float memory for large raw frames
+                chunk = np.ascontiguousarray(image[t : t + CAMERA_CHUNK])
+                out["image"][start + t : start + t + len(chunk)] = camera(chunk).transpose(0, 3, 1, 2)
             for key in FLOAT_ARRAYS:
                 out[key][start:stop] = values[key]
             start = stop

@@ -10,6 +10,7 @@ A *frame* is the latest observation of ONE robot as numpy arrays in the project'
 from __future__ import annotations
 
 from collections import deque
+from collections.abc import Callable
 from typing import Protocol
 
 import numpy as np
@@ -37,11 +38,20 @@ class Agent(Protocol):
 
 class PolicyAgent:
     """Keeps the last ``n_obs_steps`` frames (the first frame repeated at an episode start),
-    stacks them into the policy's observation layout and returns its ``n_action_steps`` actions."""
+    stacks them into the policy's observation layout and returns its ``n_action_steps`` actions.
 
-    def __init__(self, policy: Policy, device: str | torch.device = "cpu"):
+    ``camera`` (e.g. the checkpoint's :class:`isp.data.camera.CameraPipeline`) maps every frame's raw
+    image to the resolution the policy was trained on before it enters the history."""
+
+    def __init__(
+        self,
+        policy: Policy,
+        device: str | torch.device = "cpu",
+        camera: Callable[[np.ndarray], np.ndarray] | None = None,
+    ):
         self.policy = policy.to(device).eval()
         self.device = torch.device(device)
+        self.camera = camera
         self.history: deque[dict[str, np.ndarray]] = deque(maxlen=policy.config.n_obs_steps)
 
     def reset(self) -> None:
@@ -59,8 +69,10 @@ class PolicyAgent:
         return {k: v.to(self.device, non_blocking=True) for k, v in obs.items()}
 
     def observe(self, frame: dict[str, np.ndarray]) -> None:
-        """Append a frame to the history without running the policy."""
+        """Append a frame (its image through ``camera``) to the history without running the policy."""
         check_frame(frame)
+        if self.camera is not None:
+            frame = dict(frame, image=self.camera(frame["image"]))
         self.history.append(frame)
 
     def act(self, frame: dict[str, np.ndarray]) -> np.ndarray:

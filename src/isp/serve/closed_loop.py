@@ -28,11 +28,7 @@ class LocalAgent(SeededAgent):
     """The in-process reference: the checkpoint's policy behind its own camera pipeline, as on the server."""
 
     def __init__(self, checkpoint: str, device: str = "cpu"):
-        super().__init__(load_policy(checkpoint, map_location=device), device)
-        self.camera = load_camera(checkpoint)
-
-    def act(self, frame: dict[str, np.ndarray]) -> np.ndarray:
-        return super().act(dict(frame, image=self.camera(frame["image"])))
+        super().__init__(load_policy(checkpoint, map_location=device), device, camera=load_camera(checkpoint))
 
 
 class ChunkRecorder:

@@ -4,6 +4,7 @@ model, the camera pipeline in front of it, and an optional seeded generator for 
 from __future__ import annotations
 
 import inspect
+from collections.abc import Callable
 
 import numpy as np
 import torch
@@ -30,8 +31,8 @@ class SeededAgent(PolicyAgent):
     actions, which is how the networked closed loop is compared with the in-process one.
     """
 
-    def __init__(self, policy: Policy, device: str | torch.device = "cpu"):
-        super().__init__(policy, device)
+    def __init__(self, policy: Policy, device: str | torch.device = "cpu", camera: Callable[[np.ndarray], np.ndarray] | None = None):
+        super().__init__(policy, device, camera)
         self.generator: torch.Generator | None = None
         self.episode_seed: int | None = None
 

@@ -17,6 +17,7 @@ from typing import Any
 
 import torch
 
+from isp.data.camera import CameraPipeline
 from isp.errors import CheckpointError, ConfigError
 from isp.policies.agent import PolicyAgent
 from isp.policies.base import Policy, load_policy, read_checkpoint
@@ -24,7 +25,8 @@ from isp.policies.base import Policy, load_policy, read_checkpoint
 
 @dataclass(frozen=True)
 class CheckpointAgentFactory:
-    """Zero-argument, picklable: ``factory()`` -> a PolicyAgent of the checkpoint in ``checkpoint``.
+    """Zero-argument, picklable: ``factory()`` -> a PolicyAgent of the checkpoint in ``checkpoint``
+    behind the camera pipeline stored with it.
 
     ``threads`` bounds torch's intra-op threads in the worker (several workers share the cores).
     """
@@ -38,7 +40,7 @@ class CheckpointAgentFactory:
         if self.threads is not None:
             torch.set_num_threads(self.threads)
         policy = load_policy(self.checkpoint, expected_policy=self.expected_policy, map_location=self.device)
-        return PolicyAgent(policy, device=self.device)
+        return PolicyAgent(policy, device=self.device, camera=checkpoint_camera(self.checkpoint))
 
 
 @dataclass(frozen=True)
@@ -48,9 +50,18 @@ class LoadedAgentFactory:
 
     policy: Policy
     device: str = "cpu"
+    camera: CameraPipeline = CameraPipeline()
 
     def __call__(self) -> PolicyAgent:
-        return PolicyAgent(self.policy, device=self.device)
+        return PolicyAgent(self.policy, device=self.device, camera=self.camera)
+
+
+def checkpoint_camera(checkpoint: str | os.PathLike) -> CameraPipeline:
+    """The camera pipeline a checkpoint was trained with (``metadata["camera"]``; identity if absent)."""
+    try:
+        return CameraPipeline.from_metadata(read_checkpoint(checkpoint).get("metadata", {}))
+    except ConfigError as exc:
+        raise CheckpointError(f"{checkpoint}: metadata.camera: {exc}") from None
 
 
 def eval_env_kwargs(dataset_path: str | os.PathLike | None, task: str) -> dict[str, Any]:
@@ -135,7 +146,7 @@ def evaluate_checkpoint(
     policy = load_policy(checkpoint, expected_policy=expected_policy, map_location=device)
     name = policy.name
     if workers <= 1:
-        factory: Callable[[], PolicyAgent] = LoadedAgentFactory(policy, device)
+        factory: Callable[[], PolicyAgent] = LoadedAgentFactory(policy, device, checkpoint_camera(checkpoint))
     else:
         del policy
         threads = max(1, (os.cpu_count() or 1) // workers) if device == "cpu" else None  # workers share the cores

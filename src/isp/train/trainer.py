@@ -321,7 +321,7 @@ class Trainer:
 
     def _metadata(self) -> dict[str, Any]:
         return {"epoch": self.epoch, "step": self.step, "run": self.run_dir.name, "ema": self.ema is not None,
-                "dataset": str(self.config.data.path), "env_name": self.env_name, "task": self.eval_task or self.train_cfg.eval_task, "eval_env": self.eval_env}
+                "dataset": str(self.config.data.path), "camera": self.config.data.camera.to_dict(), "env_name": self.env_name, "task": self.eval_task or self.train_cfg.eval_task, "eval_env": self.eval_env}
 
     def _check_replicas(self) -> None:
         """Data-parallel processes must hold the same weights; a divergence is a bug, never saved."""
@@ -391,7 +391,8 @@ class Trainer:
                     self.deploy_policy().save_pretrained(snapshot, metadata=self._metadata())
                     result = evaluate_checkpoint(snapshot, **common)
                 else:
-                    result = evaluate_agent(LoadedAgentFactory(self.deploy_policy(), str(self.device)), self.config.policy, **common)
+                    factory = LoadedAgentFactory(self.deploy_policy(), str(self.device), self.config.data.camera)
+                    result = evaluate_agent(factory, self.config.policy, **common)
             finally:
                 self.policy.train()
                 set_rng_state(saved)
