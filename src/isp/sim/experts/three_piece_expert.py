@@ -108,20 +108,24 @@ class ThreePieceAssemblyExpert(PrimitiveExpert):
         across = np.array([-along[1], along[0]])
         return bool(abs(error @ across) < tol[0] and abs(error @ along) < tol[1])
 
+    def half_height(self, name: str) -> float:
+        return float(getattr(self.env.robosuite_env, name).total_size[2])
+
     def plan(self) -> Iterator[Move]:
         base, base_yaw = self.piece("base")
-        table = base[2] - 0.019  # the base is one 0.038 m voxel thick
-        base_top = base[2] + 0.019
+        base_top = base[2] + self.half_height("base")
+        table = base[2] - self.half_height("base")
+        h1, h2 = self.half_height("piece_1"), self.half_height("piece_2")
 
-        # piece 1 (plate 0.034 m thick, origin 0.051 above its bottom) into the hole, onto the table
+        # piece 1 into the hole, its plate onto the table
         yield from self.pick_piece_1()
-        goal_1 = np.array([base[0], base[1], table + 0.051 + 0.002])
-        yield from self.insert("piece_1", goal_1, base_top + self.clearance + 0.051, base_yaw, 4, tol=(0.0025, 0.0025))
+        goal_1 = np.array([base[0], base[1], table + h1 + 0.002])
+        yield from self.insert("piece_1", goal_1, base_top + self.clearance + h1, base_yaw, 4, tol=(0.0025, 0.0025))
 
-        # piece 2 (legs 0.08 m tall, origin 0.08 above its bottom) over the ridge (top 0.102 above the table)
+        # piece 2's slot over piece 1's ridge (the top of piece 1), its legs onto the base
         yield from self.pick_piece_2()
         piece_1, piece_1_yaw = self.piece("piece_1")
-        goal_2 = np.array([piece_1[0], piece_1[1], base_top + 0.08 + 0.002])
-        ridge_top = piece_1[2] + 0.051
-        yield from self.insert("piece_2", goal_2, ridge_top + self.clearance + 0.08, piece_1_yaw, 2, tol=(0.0012, 0.005))
+        goal_2 = np.array([piece_1[0], piece_1[1], base_top + h2 + 0.002])
+        ridge_top = piece_1[2] + h1
+        yield from self.insert("piece_2", goal_2, ridge_top + self.clearance + h2, piece_1_yaw, 2, tol=(0.0012, 0.005))
         yield from self.lift_to(self.target[0][2] + 0.03, settle=20)
