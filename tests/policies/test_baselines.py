@@ -170,3 +170,24 @@ def test_act_temporal_ensembling(generator, monkeypatch):
     policy.reset()
     third = policy.predict_action(obs)
     torch.testing.assert_close(third[..., :3], stored[2][:, :2, :3])
+
+
+def test_diffusion_policy_delta_predicts_in_the_gripper_frame(generator):
+    """Appendix G's Diffusion Policy row: the network's chunk is relative to the current gripper pose,
+    so it does not change when the world (observation and actions) is rotated; the round trip is exact."""
+    assert build_config(DiffusionPolicyConfig, "delta").action_frame == "gripper"
+    policy = tiny("diffusion_policy", action_frame="gripper").double()
+    c = policy.config
+    obs = policy.normalize_obs(make_obs(3, c.n_obs_steps, generator, dtype=torch.float64))
+    action = policy.normalize_action(make_action(3, c.horizon, generator).double())
+    model = policy.action_to_model(obs, action)
+    torch.testing.assert_close(policy.action_from_model(obs, model), action, atol=1e-12, rtol=0)
+    g = random_rotations(1, generator)[0].double()
+    moved = policy.action_to_model(rotate_observation(obs, g), rotate_action(action, g))
+    torch.testing.assert_close(moved, model, atol=1e-12, rtol=0)
+    # at the current pose the relative chunk is the identity pose
+    here = torch.cat([obs["eef_pos"][:, -1:], policy.current_pose(obs)[1][..., 0], policy.current_pose(obs)[1][..., 1], action[:, :1, 9:]], -1)
+    torch.testing.assert_close(policy.action_to_model(obs, here)[..., :9], torch.tensor([0.0] * 3 + [1, 0, 0, 0, 1, 0]).double().expand(3, 1, 9), atol=1e-12, rtol=0)
+    world = tiny("diffusion_policy")
+    assert torch.equal(world.action_to_model(obs, action), action)
+    assert torch.isfinite(policy.compute_loss(batch_for(policy, 2, generator)))

@@ -20,8 +20,14 @@ against diffusers' own ``step`` and count the transfers on a stand-in device.
 
 A subclass implements ``encode_obs(obs) -> cond`` (any tensor or structure) and
 ``denoise_with_cond(cond, noisy_action, timestep) -> eps``; the observation is encoded once
-per ``predict_action`` however many denoising steps follow. A subclass that predicts actions in
-another frame (e.g. the gripper frame) overrides ``action_to_model`` / ``action_from_model``.
+per ``predict_action`` however many denoising steps follow.
+
+``action_frame="gripper"`` (the delta-control rows of the paper's Appendix G) makes the network
+predict the chunk relative to the current gripper pose (p_x, R_x), in normalised units:
+
+    (p, R, g) -> (R_x^T (p - p_x), R_x^T R, g),     inverse (p', R', g) -> (p_x + R_x p', R_x R', g);
+
+the data and ``predict_action`` stay absolute world-frame actions.
 """
 
 from __future__ import annotations
@@ -33,13 +39,14 @@ import torch
 from diffusers import DDIMScheduler, DDPMScheduler
 
 from isp.errors import ConfigError
-from isp.geometry.actions import ACTION_DIM, ROT6D
-from isp.geometry.rotations import matrix_to_rot6d, rot6d_to_matrix
+from isp.geometry.actions import ACTION_DIM, ROT6D, rotate_action
+from isp.geometry.rotations import matrix_to_rot6d, quat_to_matrix, rot6d_to_matrix
 from isp.nn.unet1d import ConditionalUnet1D
 from isp.policies.base import Policy
 from isp.policies.config import PolicyConfig
 
 SAMPLERS = ("ddim", "ddpm")
+ACTION_FRAMES = ("world", "gripper")
 BETA_SCHEDULES = ("squaredcos_cap_v2", "linear", "scaled_linear")
 
 
@@ -57,6 +64,8 @@ class DiffusionConfig(PolicyConfig):
         down_dims: channels per level of the temporal U-Net (Diffusion Policy: 256/512/1024).
         kernel_size, n_groups, step_embed_dim: its convolution kernel, GroupNorm groups and
             diffusion-step embedding size.
+        action_frame: "world" (the network predicts absolute actions) or "gripper" (relative to
+            the current gripper pose; see the module docstring).
     """
 
     num_train_timesteps: int = 100
@@ -69,9 +78,12 @@ class DiffusionConfig(PolicyConfig):
     kernel_size: int = 5
     n_groups: int = 8
     step_embed_dim: int = 128
+    action_frame: str = "world"
 
     def __post_init__(self) -> None:
         super().__post_init__()
+        if self.action_frame not in ACTION_FRAMES:
+            raise ConfigError(f"config key 'action_frame': {self.action_frame!r} is not one of {', '.join(ACTION_FRAMES)}")
         if self.prediction_type != "epsilon":
             raise ConfigError(f"prediction_type {self.prediction_type!r} is not implemented (only 'epsilon')")
         if self.sampler not in SAMPLERS:
@@ -90,6 +102,11 @@ class DiffusionConfig(PolicyConfig):
         if self.num_inference_steps is not None:
             return self.num_inference_steps
         return 16 if self.sampler == "ddim" else self.num_train_timesteps
+
+
+def _translate(action: torch.Tensor, offset: torch.Tensor) -> torch.Tensor:
+    """(..., 10) actions with ``offset`` (..., 3) added to the positions."""
+    return torch.cat([action[..., :3] + offset, action[..., 3:]], -1)
 
 
 def make_scheduler(config: DiffusionConfig, sampler: str | None = None) -> DDPMScheduler | DDIMScheduler:
@@ -170,14 +187,26 @@ class DiffusionPolicyBase(Policy):
         """cond, noisy action (B, horizon, 10), timestep (B,) int64 -> predicted noise (B, horizon, 10)."""
         raise NotImplementedError
 
+    # ----- the action frame (Appendix G) ----------------------------------------------------
+    @staticmethod
+    def current_pose(obs: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+        """Normalised obs -> position p_x (B, 1, 3) and orientation R_x (B, 1, 3, 3) of the current step."""
+        return obs["eef_pos"][:, -1:], quat_to_matrix(obs["eef_quat"][:, -1:])
+
     def action_to_model(self, obs: dict[str, torch.Tensor], action: torch.Tensor) -> torch.Tensor:
-        """Normalised obs and world-frame action chunk (B, horizon, 10) -> the chunk in the frame the
-        network predicts in (identity here; a gripper-frame policy overrides this and its inverse)."""
-        return action
+        """Normalised obs and world-frame chunk (B, horizon, 10) -> the chunk in ``action_frame``:
+        (p, R, g) -> (R_x^T (p - p_x), R_x^T R, g) for "gripper", unchanged for "world"."""
+        if self.config.action_frame == "world":
+            return action
+        p_x, R_x = self.current_pose(obs)
+        return rotate_action(_translate(action, -p_x), R_x.transpose(-1, -2))
 
     def action_from_model(self, obs: dict[str, torch.Tensor], action: torch.Tensor) -> torch.Tensor:
-        """Inverse of :meth:`action_to_model`: a sampled chunk -> normalised world-frame chunk."""
-        return action
+        """Inverse of :meth:`action_to_model`: (p', R', g) -> (p_x + R_x p', R_x R', g)."""
+        if self.config.action_frame == "world":
+            return action
+        p_x, R_x = self.current_pose(obs)
+        return _translate(rotate_action(action, R_x), p_x)
 
     # ----- sampler ---------------------------------------------------------------------------
     def set_sampler(self, sampler: str, steps: int | None = None) -> None:

@@ -45,10 +45,13 @@ class DiffusionPolicyConfig(DiffusionConfig):
         resnet_width: channels of the first ResNet-18 stage (64 = the standard ResNet-18).
         num_keypoints: spatial-softmax keypoints K.
         image_feature_dim: image feature size per observation step.
+        action_frame (from DiffusionConfig): "gripper" for the delta-control row of Appendix G
+            (``--preset delta``).
     """
 
     presets: ClassVar[dict[str, dict[str, Any]]] = {
         "large": {"down_dims": (512, 1024, 2048)},
+        "delta": {"action_frame": "gripper"},  # the paper's Appendix G row: chunks relative to the gripper
         "tiny": {
             "down_dims": (32, 64, 128),
             "step_embed_dim": 32,

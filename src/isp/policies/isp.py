@@ -59,7 +59,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from isp.errors import ConfigError
-from isp.geometry.actions import ACTION_DIM, rotate_action
+from isp.geometry.actions import ACTION_DIM
 from isp.geometry.groups import (
     orbit_set,
     so3_orbit_grid,
@@ -99,7 +99,6 @@ _TINY: dict[str, Any] = {
 }
 
 IMAGE_ENCODERS = ("c8", "resnet")
-ACTION_FRAMES = ("world", "gripper")
 # the paper's ablation rows as overrides (Table 3 on isp_so3, Appendix G on isp_so2); also presets
 ABLATIONS: dict[str, dict[str, Any]] = {
     "no_sphere": {"sphere": False},
@@ -171,7 +170,6 @@ class IspConfig(DiffusionConfig):
     resnet_width: int = 64
     equivariant_unet: bool = True
     rotation_correction: bool = True
-    action_frame: str = "world"
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -189,8 +187,6 @@ class IspConfig(DiffusionConfig):
             raise ConfigError(f"horizon {self.horizon} must be divisible by 2^(len(down_dims) - 1) = {2 ** (len(self.down_dims) - 1)}")
         if self.image_encoder not in IMAGE_ENCODERS:
             raise ConfigError(f"config key 'image_encoder': {self.image_encoder!r} is not one of {', '.join(IMAGE_ENCODERS)}")
-        if self.action_frame not in ACTION_FRAMES:
-            raise ConfigError(f"config key 'action_frame': {self.action_frame!r} is not one of {', '.join(ACTION_FRAMES)}")
         if not self.rotation_correction and self.action_frame != "gripper":
             raise ConfigError("config key 'rotation_correction': false encodes the observation in the gripper frame, "
                               "so the actions must be too (set action_frame=gripper)")
@@ -277,11 +273,6 @@ class FlatImageEncoder(nn.Module):
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
         return self.mlp(self.cnn(images).flatten(1))
-
-
-def _translate(action: torch.Tensor, offset: torch.Tensor) -> torch.Tensor:
-    """(..., 10) actions with ``offset`` (..., 3) added to the positions."""
-    return torch.cat([action[..., :3] + offset, action[..., 3:]], -1)
 
 
 class IspPolicy(DiffusionPolicyBase):
@@ -396,26 +387,6 @@ class IspPolicy(DiffusionPolicyBase):
         u = self.head(u).unflatten(0, (B, n)).transpose(1, 2)  # (B, L, |S|, 10)
         scalars, vectors = self.decoder(u)  # (B, L, 1), (B, L, 3, 3)
         return torch.cat([vectors.flatten(-2), scalars], -1)
-
-    # ----- the action frame (Appendix G) ----------------------------------------------------
-    @staticmethod
-    def current_pose(obs: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
-        """Normalised obs -> position p_x (B, 1, 3) and orientation R_x (B, 1, 3, 3) of the current step."""
-        return obs["eef_pos"][:, -1:], quat_to_matrix(obs["eef_quat"][:, -1:])
-
-    def action_to_model(self, obs: dict[str, torch.Tensor], action: torch.Tensor) -> torch.Tensor:
-        """``action_frame="gripper"``: (p, R, g) -> (R_x^T (p - p_x), R_x^T R, g) in normalised units."""
-        if self.config.action_frame == "world":
-            return action
-        p_x, R_x = self.current_pose(obs)
-        return rotate_action(_translate(action, -p_x), R_x.transpose(-1, -2))
-
-    def action_from_model(self, obs: dict[str, torch.Tensor], action: torch.Tensor) -> torch.Tensor:
-        """Inverse of :meth:`action_to_model`: (p', R', g) -> (p_x + R_x p', R_x R', g)."""
-        if self.config.action_frame == "world":
-            return action
-        p_x, R_x = self.current_pose(obs)
-        return _translate(rotate_action(action, R_x), p_x)
 
 
 @register_policy
