@@ -23,6 +23,7 @@ All three pieces are free bodies, so an episode is fully described by the MuJoCo
 from __future__ import annotations
 
 from collections.abc import Sequence
+
 import numpy as np
 from robosuite.environments.manipulation.manipulation_env import ManipulationEnv
 from robosuite.models.arenas import TableArena
@@ -30,7 +31,10 @@ from robosuite.models.objects import CompositeObject
 from robosuite.models.tasks import ManipulationTask
 from robosuite.utils.mjcf_utils import CustomMaterial
 from robosuite.utils.observables import Observable, sensor
-from robosuite.utils.placement_samplers import SequentialCompositeSampler, UniformRandomSampler
+from robosuite.utils.placement_samplers import (
+    SequentialCompositeSampler,
+    UniformRandomSampler,
+)
 from robosuite.utils.transform_utils import convert_quat
 
 # (lower voxel corner, upper voxel corner), integer voxel indices (x, y, z) in the piece's bounding box
