@@ -24,12 +24,13 @@ from isp.sim.experts.base import (
     OPEN,
     Move,
     closest_symmetric_yaw,
+    down,
     gripper_yaw,
     rot_z,
     wrap,
     yaw_of,
 )
-from isp.sim.experts.tasks import PrimitiveExpert
+from isp.sim.experts.tasks import PrimitiveExpert, _axis_rotation
 
 # drawer geometry (drawer frame, metres; see isp.sim.tasks_hammer)
 BOTTOM_TOP = -0.04 + 0.008  # top face of the bottom plate
@@ -37,7 +38,10 @@ INTERIOR_BACK = 0.065 - 0.008  # inner face of the back wall
 INTERIOR_FRONT = -0.095 + 0.010  # inner face of the front panel
 ROOF_FRONT = -0.092 - (-0.01)  # the roof's front edge, drawer frame when closed (cabinet y -0.092)
 HANDLE_RADIUS = 0.009
-FINGER_HALF = 0.012  # about half the thickness of the closed fingers along the closing axis
+# Panda fingers, along the closing axis from the grip site (measured): open, the pads' inner faces are
+# 0.039 m out and the fingers' outer faces 0.061 m; closed, the outer faces are about 0.022 m out
+OPEN_PAD, OPEN_OUTER, CLOSED_OUTER = 0.039, 0.061, 0.022
+BAR_TO_FRONT = 0.16 - 0.105  # m from the bar's axis to the drawer front's outer face
 
 
 class HammerCleanupExpert(PrimitiveExpert):
@@ -48,8 +52,10 @@ class HammerCleanupExpert(PrimitiveExpert):
     pull_speed = 0.8
     handle_approach = 0.05  # m above the bar before descending onto it
     handle_close_steps = 8
-    push_offset = 0.035  # m outward of the bar: where the closed fingers come down before pushing
-    handle_offset = 0.004  # m: grip centre this far outward of the bar (more room for the inner finger)
+    push_offset = 0.045  # m outward of the bar: where the closed fingers come down before pushing
+    # grip centre outward of the bar: the open inner finger passes between the bar and the drawer's front
+    # (it fits for offsets in [OPEN_OUTER - BAR_TO_FRONT, OPEN_PAD - HANDLE_RADIUS] = [0.006, 0.030])
+    handle_offset = 0.018
     carry_z = 1.10  # hand height while carrying the hammer over the drawer's front (its top at 1.034)
     clear_radius = 0.42  # m from the robot's base (horizontally) before lifting the hammer high
     hammer_grip_lift = 0.004  # m above the hammer's origin (the handle's centre)
@@ -86,11 +92,26 @@ class HammerCleanupExpert(PrimitiveExpert):
         centre = gripper_yaw(self.env.eef_pose()[1]) + self.wrist()
         return closest_symmetric_yaw(object_yaw, order, centre)
 
+    # near the robot's base a downward hand folds the elbow to its limit (and the hand meets the base):
+    # lean the approach axis towards the base, so the wrist stands further out
+    near_start = 0.42  # m from the base (horizontally) where leaning starts
+    near_gain = 1.5  # rad per m nearer than near_start
+    max_near_tilt = 0.3  # rad
+
+    def approach_rotation(self, pos: np.ndarray, yaw: float) -> np.ndarray:
+        radial, distance = self._radial(pos)
+        angle = float(np.clip((self.near_start - distance) * self.near_gain, 0.0, self.max_near_tilt))
+        rot = down(yaw)
+        if angle == 0.0 or abs(rot[:2, 0] @ radial) > 0.5:  # leaning about the finger axis would not help
+            return super().approach_rotation(pos, yaw)
+        candidates = [_axis_rotation(rot[:, 0], sign * angle) @ rot for sign in (1.0, -1.0)]
+        return min(candidates, key=lambda r: r[:2, 2] @ radial)  # approach axis towards the base
+
     # -------------------------------------------------------------- drawer
     def grasp_handle(self) -> Iterator[Move]:
-        """The bar is fixed and thick enough to forgive a centimetre: over it (servoed: the inner finger
-        passes 3 mm from the drawer's front), down, close; the full grasp (with retries) only if the
-        fingers closed on nothing. The grip is centred ``handle_offset`` outward of the bar."""
+        """The bar is fixed: over it (servoed: the open inner finger passes within 12 mm of the bar and
+        of the drawer's front), down, close; the full grasp (with retries) only if the fingers closed on
+        nothing. The grip is centred ``handle_offset`` outward of the bar."""
         yaw = self.grasp_yaw(self.cabinet_yaw(), 2)
 
         def locate() -> tuple[np.ndarray, float]:
@@ -147,7 +168,7 @@ class HammerCleanupExpert(PrimitiveExpert):
         yield Move(point + offset, rot, CLOSE, settle=2, speed=0.7)
         yield from self.wait_still(max_steps=10, tol=0.003)
         pos, rot = self.target
-        travel = self.push_offset - HANDLE_RADIUS - FINGER_HALF + (self.push_past - self.task.drawer_qpos)
+        travel = self.push_offset - HANDLE_RADIUS - CLOSED_OUTER + (self.push_past - self.task.drawer_qpos)
         yield Move(pos + travel * self.drawer_axis(), rot, CLOSE, settle=2, speed=self.pull_speed)
         yield from self.wait_still()
 
