@@ -8,7 +8,9 @@ the gripper's current yaw, so the wrist never turns more than 45 (or 90) degrees
 from __future__ import annotations
 
 from collections.abc import Callable, Iterator
+from typing import ClassVar
 
+import mujoco
 import numpy as np
 
 from isp.sim.experts.base import (
@@ -312,17 +314,19 @@ class PickPlaceExpert(PrimitiveExpert):
     so for a low object (bread, can) near a bin wall or another object the grasp yaw is chosen, among
     the object's symmetric ones, so that the hand clears them (else the hand lands on the wall and
     the fingers close above the object). The hand travels above the other objects' tops (a carried
-    cereal box knocks a standing milk carton over otherwise), and a compartment's far centre, out of
-    the arm's comfortable reach (the elbow locks straight there), is replaced by a nearer point of it."""
+    cereal box knocks a standing milk carton over otherwise). Far from the base an upright hand
+    stretches the elbow through its straight (singular) pose, where it locks against its joint limit
+    and the hand can no longer be pulled back: a compartment's far centre is replaced by a nearer
+    point of it and the hand leans outward there, which brings the wrist towards the base."""
 
     # collision extents in the object frame (min corner, max corner), measured from the meshes
-    BOXES = {
+    BOXES: ClassVar[dict[str, tuple[tuple[float, float, float], tuple[float, float, float]]]] = {
         "Milk": ((-0.02, -0.02, -0.061), (0.02, 0.02, 0.083)),
         "Bread": ((-0.024, -0.02, -0.023), (0.024, 0.02, 0.025)),
         "Cereal": ((-0.05, -0.015, -0.075), (0.05, 0.015, 0.075)),
         "Can": ((-0.025, -0.025, -0.04), (0.025, 0.025, 0.04)),
     }
-    ROUND = {"Can"}
+    ROUND: ClassVar[frozenset[str]] = frozenset({"Can"})
     # the hand's collision mesh in the grip-site frame (x: finger axis, z: approach), min/max corner
     HAND = ((-0.1, -0.032, -0.123), (0.104, 0.032, -0.031))
     wall_clearance = 0.05  # m between a carried object's bottom and the bins' wall tops
@@ -332,6 +336,7 @@ class PickPlaceExpert(PrimitiveExpert):
     place_reach = 0.70  # m (horizontal, from the robot base) beyond which a goal is moved nearer
     place_margin = 0.015  # m between a placed object and its compartment's walls
     attempts = 2
+    _initial_yaw = 0.0  # the gripper's yaw at reset (its wrist's neutral), set by reset()
 
     def corners(self, name: str) -> np.ndarray:
         """(8, 3) world corners of an object's box."""
@@ -350,7 +355,7 @@ class PickPlaceExpert(PrimitiveExpert):
         boxes = []
         bins = {model.body_name2id(name) for name in ("bin1", "bin2")}
         for geom in range(model.ngeom):
-            if model.geom_bodyid[geom] in bins and model.geom_type[geom] == 6 and (model.geom_contype[geom] or model.geom_conaffinity[geom]):
+            if model.geom_bodyid[geom] in bins and model.geom_type[geom] == mujoco.mjtGeom.mjGEOM_BOX and (model.geom_contype[geom] or model.geom_conaffinity[geom]):
                 half = np.abs(data.geom_xmat[geom].reshape(3, 3)) @ model.geom_size[geom]
                 boxes.append((data.geom_xpos[geom] - half, data.geom_xpos[geom] + half))
         for obj in self.env.robosuite_env.objects:
@@ -452,9 +457,9 @@ class PickPlaceExpert(PrimitiveExpert):
 
     def carry_leaning(self, body: str, goal: np.ndarray, speed: float = 1.0, settle: int = 2) -> Iterator[Move]:
         """Move the grasped object's origin to ``goal`` (3,) keeping the hand's yaw, with the hand leaned
-        outward by :meth:`tilt` at its goal (about the horizontal axis across the line to the base): far
-        from the base that brings the wrist back by up to 7 cm, where an upright hand would stretch the
-        elbow through its straight (singular) pose and lock it against its joint limit.
+        outward by :meth:`tilt` at its goal (about the horizontal axis across the line to the base):
+        far from the base that brings the wrist (20 cm above the grip site) back by up to 7 cm, where
+        an upright hand would stretch the elbow through its straight pose into its joint limit.
 
         As :meth:`carry`: the hand-object offset is measured now and the command is shifted by the
         controller's current tracking error (at most ``max_correction``)."""
