@@ -52,6 +52,8 @@ class HammerCleanupExpert(PrimitiveExpert):
     pull_speed = 0.8
     handle_approach = 0.05  # m above the bar before descending onto it
     handle_close_steps = 8
+    close_steps = 8  # then wait_fingers until they stop
+    hammer_approach = 0.05  # m above the hammer's handle before descending onto it
     push_offset = 0.045  # m outward of the bar: where the closed fingers come down before pushing
     # grip centre outward of the bar: the open inner finger passes between the bar and the drawer's front
     # (it fits for offsets in [OPEN_OUTER - BAR_TO_FRONT, OPEN_PAD - HANDLE_RADIUS] = [0.006, 0.030])
@@ -193,7 +195,7 @@ class HammerCleanupExpert(PrimitiveExpert):
             chosen.append(closest_symmetric_yaw(yaw, 2, chosen[0]) if chosen else self.grasp_yaw(yaw, 2, pos))
             return pos + [0.0, 0.0, self.hammer_grip_lift], chosen[-1]
 
-        yield from self.grasp(locate)
+        yield from self.grasp(locate, approach=self.hammer_approach)
 
     def drop_point(self, turn: float) -> np.ndarray:
         """World goal of the hammer's origin after turning it by ``turn``: the centre of its footprint
@@ -226,6 +228,7 @@ class HammerCleanupExpert(PrimitiveExpert):
             out = pos.copy()
             out[:2] += (self.clear_radius - distance) * radial
             yield Move(out, rot, CLOSE, settle=1)
+            yield from self.wait_still(max_steps=15, tol=0.003)
         yield from self.lift_to(self.carry_z)
         yield from self.wait_still(max_steps=15, tol=0.003)
         # the head's axis along the cabinet's x: of the two such turns, the one leaving the wrist joint
@@ -239,7 +242,7 @@ class HammerCleanupExpert(PrimitiveExpert):
         # order 1 with the chosen goal yaw: carry turns by exactly ``turn``
         yield from self.carry(body, above, goal_yaw, 1)
         yield from self.wait_still()
-        yield from self.carry(body, self.drop_point(0.0), goal_yaw, 1, settle=3, speed=0.4)
+        yield from self.carry(body, self.drop_point(0.0), goal_yaw, 1, settle=3, speed=0.6)
         yield from self.wait_still()
         yield from self.let_go(rise=0.1)
 
