@@ -9,8 +9,11 @@ Frames: the cabinet's yaw ``psi``; the drawer slides along the cabinet's y axis 
 3. carry it over the exposed part of the drawer with the head's axis along the cabinet's x axis
    (so the hand, which is long along the finger axis, stays clear of the cabinet's roof), lower it
    onto the drawer's bottom, release, rise;
-4. grasp the handle bar again and push along ``+a`` past the closed position (the joint limit stops
-   the drawer), which ends the episode on success.
+4. put the closed fingers against the outer side of the bar and push along ``+a`` past the closed
+   position (the joint limit stops the drawer), which ends the episode on success.
+
+Near the robot's base a downward hand folds the elbow to its limit: there the hand leans towards the
+base, and the grasped hammer is moved out from the base before it is lifted.
 """
 
 from __future__ import annotations
@@ -18,6 +21,7 @@ from __future__ import annotations
 from collections.abc import Iterator
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from isp.sim.experts.base import (
     CLOSE,
@@ -30,7 +34,7 @@ from isp.sim.experts.base import (
     wrap,
     yaw_of,
 )
-from isp.sim.experts.tasks import PrimitiveExpert, _axis_rotation
+from isp.sim.experts.tasks import PrimitiveExpert
 
 # drawer geometry (drawer frame, metres; see isp.sim.tasks_hammer)
 BOTTOM_TOP = -0.04 + 0.008  # top face of the bottom plate
@@ -45,6 +49,8 @@ BAR_TO_FRONT = 0.16 - 0.105  # m from the bar's axis to the drawer front's outer
 
 
 class HammerCleanupExpert(PrimitiveExpert):
+    """Open the drawer by its handle, put the hammer in, push the drawer shut (see the module docstring)."""
+
     open_to = -0.125  # m of slide: leaves about 12 cm of the drawer's inside exposed (the stop is at ~-0.145)
     open_enough = -0.105
     pull_tries = 3
@@ -106,7 +112,7 @@ class HammerCleanupExpert(PrimitiveExpert):
         rot = down(yaw)
         if angle == 0.0 or abs(rot[:2, 0] @ radial) > 0.5:  # leaning about the finger axis would not help
             return super().approach_rotation(pos, yaw)
-        candidates = [_axis_rotation(rot[:, 0], sign * angle) @ rot for sign in (1.0, -1.0)]
+        candidates = [Rotation.from_rotvec(sign * angle * rot[:, 0]).as_matrix() @ rot for sign in (1.0, -1.0)]
         return min(candidates, key=lambda r: r[:2, 2] @ radial)  # approach axis towards the base
 
     # -------------------------------------------------------------- drawer
