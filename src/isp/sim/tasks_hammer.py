@@ -1,7 +1,8 @@
 """MimicGen's HammerCleanup D1, rebuilt asset-free on robosuite 1.5: open a drawer, put the hammer in,
 close the drawer.
 
-Objects (primitive geoms only, robosuite's wood textures; sizes are half-lengths in metres):
+Objects (primitive geoms only, robosuite's wood textures: red wood, a light wood handle; sizes are
+half-lengths in metres):
 
 * hammer: robosuite's :class:`HammerObject` with MimicGen's arguments (box handle of half width
   0.012 and length in [0.045, 0.05], head density ratio 1). Its sizes, density and friction are
@@ -89,8 +90,9 @@ def _material(texture: str, name: str) -> CustomMaterial:
     )
 
 
-def _composite(name: str, geoms: list[tuple[str, str, tuple, tuple, tuple]], material: CustomMaterial, half: tuple, sites=None):
-    """A jointless CompositeObject of (name, type, size, position, quat) geoms, positions about its origin."""
+def _composite(name: str, geoms: list[tuple[str, str, tuple, tuple, tuple, CustomMaterial]], half: tuple, sites=None):
+    """A jointless CompositeObject of (name, type, size, position, quat, material) geoms, positions
+    about its origin."""
     obj = CompositeObject(
         name=name,
         total_size=half,
@@ -99,13 +101,14 @@ def _composite(name: str, geoms: list[tuple[str, str, tuple, tuple, tuple]], mat
         geom_locations=[g[3] for g in geoms],
         geom_quats=[g[4] for g in geoms],
         geom_names=[g[0] for g in geoms],
-        geom_materials=[material.mat_attrib["name"]] * len(geoms),
+        geom_materials=[g[5].mat_attrib["name"] for g in geoms],
         density=100.0,
         locations_relative_to_center=True,
         joints=None,
         sites=sites,
     )
-    obj.append_material(material)
+    for material in {g[5].mat_attrib["name"]: g[5] for g in geoms}.values():
+        obj.append_material(material)
     return obj
 
 
@@ -114,21 +117,16 @@ class CabinetObject(CompositeBodyObject):
 
     def __init__(self, name: str = "CabinetObject"):
         identity = (1.0, 0.0, 0.0, 0.0)
-        housing = _composite(
-            "housing",
-            [(n, "box", s, p, identity) for n, s, p in HOUSING_BOXES],
-            _material("WoodRed", "cabinet_wood"),
-            half=(0.118, 0.112, 0.065),
-        )
+        red, light = _material("WoodRed", "cabinet_wood"), _material("WoodLight", "handle_wood")
+        housing = _composite("housing", [(n, "box", s, p, identity, red) for n, s, p in HOUSING_BOXES], half=(0.118, 0.112, 0.065))
         handle = [
-            ("handle_left", "cylinder", (HANDLE_RADIUS, STANDOFF_HALF_LENGTH), (-STANDOFF_X, -0.13, 0.04), _ALONG_Y),
-            ("handle_right", "cylinder", (HANDLE_RADIUS, STANDOFF_HALF_LENGTH), (STANDOFF_X, -0.13, 0.04), _ALONG_Y),
-            ("handle_bar", "cylinder", (HANDLE_RADIUS, HANDLE_HALF_LENGTH), HANDLE_POS, _ALONG_X),
+            ("handle_left", "cylinder", (HANDLE_RADIUS, STANDOFF_HALF_LENGTH), (-STANDOFF_X, -0.13, 0.04), _ALONG_Y, light),
+            ("handle_right", "cylinder", (HANDLE_RADIUS, STANDOFF_HALF_LENGTH), (STANDOFF_X, -0.13, 0.04), _ALONG_Y, light),
+            ("handle_bar", "cylinder", (HANDLE_RADIUS, HANDLE_HALF_LENGTH), HANDLE_POS, _ALONG_X, light),
         ]
         drawer = _composite(
             "drawer",
-            [(n, "box", s, p, identity) for n, s, p in DRAWER_BOXES] + handle,
-            _material("WoodLight", "drawer_wood"),
+            [(n, "box", s, p, identity, red) for n, s, p in DRAWER_BOXES] + handle,
             half=(0.095, 0.17, 0.053),
             sites=[{"name": "handle", "pos": " ".join(str(v) for v in HANDLE_POS), "size": "0.005", "rgba": "0 0 0 0"}],
         )
