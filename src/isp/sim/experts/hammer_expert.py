@@ -6,7 +6,7 @@ Frames: the cabinet's yaw ``psi``; the drawer slides along the cabinet's y axis 
 1. grasp the handle bar (fingers closing along ``a``, across the bar), pull along ``-a`` until the
    drawer is ``open_to`` out (re-grasping while it has not followed far enough), release, rise;
 2. grasp the hammer by the middle of its handle (fingers along the head's axis, across the handle);
-3. carry it over the exposed part of the drawer with the head's axis along the cabinet's x axis
+3. carry it over the exposed part of the drawer with the finger axis along the cabinet's x axis
    (so the hand, which is long along the finger axis, stays clear of the cabinet's roof), lower it
    onto the drawer's bottom, release, rise;
 4. put the closed fingers against the outer side of the bar and push along ``+a`` past the closed
@@ -190,14 +190,16 @@ class HammerCleanupExpert(PrimitiveExpert):
 
     # -------------------------------------------------------------- hammer
     def pick_hammer(self) -> Iterator[Move]:
+        """Grasp the middle of the handle, fingers along the head's axis (the hammer's x), across the
+        handle (the head cannot be grasped: across it the handle is in the way, along it it is too long).
+        The point is a little high: the fingertips reach about 1 cm below the grip site and the handle is
+        1 mm above the table. The yaw is chosen once: later looks only follow the hammer (no flip to the
+        other symmetric grasp)."""
         chosen: list[float] = []
 
         def locate() -> tuple[np.ndarray, float]:
             pos, rot = self.hammer_pose()
-            # fingers along the head's axis (the hammer's x), across the handle, a little high (the
-            # fingertips reach about 1 cm below the grip site and the handle is 1 mm above the table). The yaw
-            # is chosen once: later looks only follow the hammer (no flip to the other symmetric grasp)
-            yaw = yaw_of(rot) - np.pi / 2
+            yaw = yaw_of(rot) - np.pi / 2  # site x = Rz(yaw) e_y along the hammer's x
             chosen.append(closest_symmetric_yaw(yaw, 2, chosen[0]) if chosen else self.grasp_yaw(yaw, 2, pos))
             return pos + [0.0, 0.0, self.hammer_grip_lift], chosen[-1]
 
@@ -237,10 +239,12 @@ class HammerCleanupExpert(PrimitiveExpert):
             yield from self.wait_still(max_steps=15, tol=0.003)
         yield from self.lift_to(self.carry_z)
         yield from self.wait_still(max_steps=15, tol=0.003)
-        # the head's axis along the cabinet's x: of the two such turns, the one leaving the wrist joint
-        # nearest its centre (turning the hand by t about z moves the joint by about -t)
+        # the finger axis along the cabinet's x (the hand, 20 cm long along it, then clears the roof): of
+        # the two such turns, the one leaving the wrist joint nearest its centre (turning the hand by t
+        # about z moves the joint by about -t)
         _, hammer_rot = self.hammer_pose()
-        turn = wrap(self.cabinet_yaw() - yaw_of(hammer_rot))
+        fingers = self.env.eef_pose()[1][:, 0]
+        turn = wrap(self.cabinet_yaw() - float(np.arctan2(fingers[1], fingers[0])))
         turn = min((turn, wrap(turn + np.pi)), key=lambda t: abs(self.wrist() - t))
         goal_yaw = yaw_of(hammer_rot) + turn
         goal = self.drop_point(turn)
