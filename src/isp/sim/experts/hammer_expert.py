@@ -18,7 +18,7 @@ base, and the grasped hammer is moved out from the base before it is lifted.
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Generator, Iterator
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -41,6 +41,8 @@ BOTTOM_TOP = -0.04 + 0.008  # top face of the bottom plate
 INTERIOR_BACK = 0.065 - 0.008  # inner face of the back wall
 INTERIOR_FRONT = -0.095 + 0.010  # inner face of the front panel
 ROOF_FRONT = -0.092 - (-0.01)  # the roof's front edge, drawer frame when closed (cabinet y -0.092)
+INTERIOR_HALF_WIDTH = 0.072 - 0.008  # inner faces of the side walls
+WALL_TOP = 0.028  # top of the side walls
 HANDLE_RADIUS = 0.009
 # Panda fingers, along the closing axis from the grip site (measured): open, the pads' inner faces are
 # 0.039 m out and the fingers' outer faces 0.061 m; closed, the outer faces are about 0.022 m out
@@ -69,6 +71,8 @@ class HammerCleanupExpert(PrimitiveExpert):
     hammer_grip_lift = 0.004  # m above the hammer's origin (the handle's centre)
     release_gap = 0.006  # m between the hammer and the drawer's bottom when released
     hover = 0.12  # m above the drop point before the final, vertical descent
+    hammer_tries = 3  # pick-and-place attempts (while the hammer slips or misses the drawer)
+    steps_to_finish = 150  # about the steps that another pick and place and the close take
 
     # -------------------------------------------------------------- scene
     @property
@@ -224,7 +228,8 @@ class HammerCleanupExpert(PrimitiveExpert):
         along[2] = 0.0
         return centre - hammer.head_halfsize * along
 
-    def place_hammer(self) -> Iterator[Move]:
+    def place_hammer(self) -> Generator[Move, None, bool]:
+        """Carry the grasped hammer into the drawer and let it go; False if it was lost on the way up."""
         body = self.task.hammer.root_body
         # near the robot's base the arm cannot lift a downward hand (its elbow folds to its limit):
         # off the table, then out to ``clear_radius`` from the base, then up
@@ -239,6 +244,9 @@ class HammerCleanupExpert(PrimitiveExpert):
             yield from self.wait_still(max_steps=15, tol=0.003)
         yield from self.lift_to(self.carry_z)
         yield from self.wait_still(max_steps=15, tol=0.003)
+        if not self.holding():  # it slipped out on the way up: pick it again
+            yield from self.let_go(rise=0.0)
+            return False
         # the finger axis along the cabinet's x (the hand, 20 cm long along it, then clears the roof): of
         # the two such turns, the one leaving the wrist joint nearest its centre (turning the hand by t
         # about z moves the joint by about -t)
@@ -255,10 +263,29 @@ class HammerCleanupExpert(PrimitiveExpert):
         yield from self.carry(body, self.drop_point(0.0), goal_yaw, 1, settle=3, speed=0.6)
         yield from self.wait_still()
         yield from self.let_go(rise=0.1)
+        return True
+
+    def wait_still(self, max_steps: int = 20, tol: float = 0.0015) -> Iterator[Move]:
+        """As the base class, with a looser stillness (1.5 mm per step) and a shorter cap: near the robot's
+        base the arm sways for many steps, and four grasps and a carry have to fit into 500 steps."""
+        yield from super().wait_still(max_steps=max_steps, tol=tol)
+
+    def hammer_inside(self) -> bool:
+        """The hammer's origin within the drawer's inside (drawer frame), below its walls' tops."""
+        pos, _ = self.hammer_pose()
+        task = self.task
+        origin = np.array(self.sim.data.body_xpos[task.drawer_body_id])
+        rot = np.array(self.sim.data.body_xmat[task.drawer_body_id]).reshape(3, 3)
+        local = rot.T @ (pos - origin)
+        return bool(abs(local[0]) < INTERIOR_HALF_WIDTH and INTERIOR_FRONT < local[1] < INTERIOR_BACK and local[2] < WALL_TOP)
 
     # -------------------------------------------------------------- plan
     def plan(self) -> Iterator[Move]:
         yield from self.open_drawer()
-        yield from self.pick_hammer()
-        yield from self.place_hammer()
+        for _ in range(self.hammer_tries):
+            yield from self.pick_hammer()
+            if self.holding() and (yield from self.place_hammer()) and self.hammer_inside():
+                break
+            if self.env.timestep > self.env.horizon - self.steps_to_finish:
+                break  # no time for another try: close the drawer (on a hammer that may be inside)
         yield from self.close_drawer()
