@@ -9,12 +9,14 @@ half-lengths in metres):
   drawn once from the environment's generator when the model is built (seeded by ``seed=``, so
   every process builds the same hammer); which way its head faces is drawn at every reset.
 * cabinet (``CabinetObject``): MimicGen's drawer cabinet rebuilt from boxes. A fixed housing
-  0.236 x 0.224 x 0.13 (two side walls, back wall, floor, roof, two front posts) open towards the
+  (overall 0.236 x 0.224 x 0.13 m; two side walls, back wall, floor, roof, two front posts) open towards the
   cabinet's -y, and a drawer on a slide joint along the cabinet's y axis (range [-1, 0] m, 0 =
   closed, negative = pulled out, damping 100, 7.85 kg as in MimicGen): a front panel, back and side
   walls 0.028 high, the bottom plate ``CabinetObject_drawer_bottom`` (0.08 x 0.09 x 0.008) and a
   handle bar along the cabinet's x axis (two cylinder stand-offs and a cylinder bar of radius
-  0.009) 0.16 m in front of the drawer's centre (site ``CabinetObject_drawer_handle``).
+  0.009) 0.16 m in front of the drawer's centre (site ``CabinetObject_drawer_handle``). As in
+  MimicGen's model, the drawer touches the housing nowhere until, about 0.145 m out, its back wall
+  catches on the front posts (a stop; a hard pull, some 100 N, can wedge it there).
 
 Scene (MimicGen's): table 0.8 x 0.8 x 0.05 at (-0.2, 0, 0.9), table friction (0.6, 0.005, 1e-4).
 Initial state of D1 (uniform, relative to the table offset): the hammer at x in [-0.2, 0.2], y in
