@@ -66,7 +66,7 @@ def test_initial_states_stay_in_mimicgen_d0_ranges(env):
     firsts = []
     for seed in range(8):
         env.reset(seed=seed)
-        base, p1, p2 = (inner._position(n) for n in ("base", "piece_1", "piece_2"))
+        base, p1, p2 = (inner.position(n) for n in ("base", "piece_1", "piece_2"))
         quats = {n: inner.sim.data.body_xquat[inner.obj_body_id[n]] for n in ("base", "piece_1", "piece_2")}
         np.testing.assert_allclose(base, (0.0, 0.0, TABLE_Z + 0.001 + 0.019), atol=1e-9)
         assert _yaw(quats["base"]) == pytest.approx(0.0, abs=1e-9)

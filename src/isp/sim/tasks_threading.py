@@ -20,34 +20,12 @@ size) of the ring's centre.
 
 from __future__ import annotations
 
-from typing import Any, ClassVar
-
 import numpy as np
-from robosuite.environments.manipulation.manipulation_env import ManipulationEnv
-from robosuite.models.arenas import TableArena
-from robosuite.models.objects import CompositeObject
-from robosuite.models.tasks import ManipulationTask
-from robosuite.utils.mjcf_utils import CustomMaterial
-from robosuite.utils.observables import Observable, sensor
-from robosuite.utils.placement_samplers import (
-    SequentialCompositeSampler,
-    UniformRandomSampler,
-)
-from robosuite.utils.transform_utils import convert_quat
+from robosuite.models.objects import CompositeObject, MujocoObject
 
-from isp.errors import ConfigError
+from isp.sim.tabletop import Placement, TabletopTask, wood
 
 LOW_FRICTION = (0.3, 5e-3, 1e-4)  # needle bar and ring: slides through easily
-
-
-def _wood(texture: str, name: str) -> CustomMaterial:
-    return CustomMaterial(
-        texture=texture,
-        tex_name=name,
-        mat_name=f"{name}_mat",
-        tex_attrib={"type": "cube"},
-        mat_attrib={"texrepeat": "1 1", "specular": "0.4", "shininess": "0.1"},
-    )
 
 
 def _axis_angle_quat(axis: np.ndarray, angle: float) -> tuple[float, float, float, float]:
@@ -90,7 +68,7 @@ class NeedleObject(CompositeObject):
         super().__init__(
             name=name, total_size=self.TOTAL_HALF, density=100.0, locations_relative_to_center=True, obj_types="all", **geoms.args
         )
-        self.append_material(_wood("WoodDark", "darkwood"))
+        self.append_material(wood("WoodDark", "darkwood"))
 
 
 class RingTripodObject(CompositeObject):
@@ -134,113 +112,34 @@ class RingTripodObject(CompositeObject):
             obj_types="all",
             **geoms.args,
         )
-        self.append_material(_wood("WoodLight", "lightwood"))
+        self.append_material(wood("WoodLight", "lightwood"))
 
 
-class Threading_D0(ManipulationEnv):
+class Threading_D0(TabletopTask):
     """Pick up the needle and push its bar through the tripod's ring (MimicGen Threading, D0).
 
-    Sparse reward: ``reward_scale`` on success, else 0 (``reward_shaping`` has no dense term)."""
+    Sparse reward: ``reward_scale`` on success, else 0."""
 
-    NEEDLE: ClassVar[dict[str, tuple[float, float]]] = {"x": (-0.2, -0.05), "y": (0.15, 0.25), "yaw": (-2 * np.pi / 3, -np.pi / 3)}
-    TRIPOD: ClassVar[dict[str, tuple[float, float]]] = {"x": (0.0, 0.0), "y": (-0.15, -0.15), "yaw": (np.pi / 2, np.pi / 2)}
+    GRIPPER_TARGETS = ("needle", "tripod")
 
-    def __init__(
-        self,
-        robots,
-        table_full_size=(0.8, 0.8, 0.05),
-        table_friction=(1.0, 5e-3, 1e-4),
-        use_object_obs: bool = True,
-        reward_scale: float | None = 1.0,
-        reward_shaping: bool = False,
-        initialization_noise="default",
-        **kwargs: Any,
-    ):
-        if "placement_initializer" in kwargs:
-            raise ConfigError("Threading_D0 defines its own placement initializer")
-        self.table_full_size = table_full_size
-        self.table_friction = table_friction
-        self.table_offset = np.array((0.0, 0.0, 0.8))
-        self.reward_scale = reward_scale
-        self.reward_shaping = reward_shaping
-        self.use_object_obs = use_object_obs
-        self.placement_initializer = None
-        super().__init__(robots=robots, initialization_noise=initialization_noise, **kwargs)
-
-    # ------------------------------------------------------------------ model
-    def _load_model(self) -> None:
-        super()._load_model()
-        robot = self.robots[0].robot_model
-        robot.set_base_xpos(robot.base_xpos_offset["table"](self.table_full_size[0]))
-        arena = TableArena(table_full_size=self.table_full_size, table_friction=self.table_friction, table_offset=self.table_offset)
-        arena.set_origin([0, 0, 0])
+    def make_objects(self) -> dict[str, MujocoObject]:
         self.needle = NeedleObject("needle_obj")
         self.tripod = RingTripodObject("tripod_obj")
-        self.placement_initializer = SequentialCompositeSampler(name="ObjectSampler")
-        for obj, bounds, z_offset in ((self.needle, self.NEEDLE, 0.0), (self.tripod, self.TRIPOD, 0.001)):
-            self.placement_initializer.append_sampler(
-                UniformRandomSampler(
-                    name=f"{obj.name}_sampler",
-                    mujoco_objects=obj,
-                    x_range=bounds["x"],
-                    y_range=bounds["y"],
-                    rotation=bounds["yaw"],
-                    rotation_axis="z",
-                    ensure_object_boundary_in_range=False,
-                    ensure_valid_placement=True,
-                    reference_pos=self.table_offset,
-                    z_offset=z_offset,
-                    rng=self.rng,
-                )
-            )
-        self.model = ManipulationTask(
-            mujoco_arena=arena, mujoco_robots=[r.robot_model for r in self.robots], mujoco_objects=[self.needle, self.tripod]
-        )
+        return {"needle": self.needle, "tripod": self.tripod}
+
+    def placements(self) -> dict[str, Placement]:
+        return {
+            "needle": Placement(x=(-0.2, -0.05), y=(0.15, 0.25), rotation=(-2 * np.pi / 3, -np.pi / 3)),
+            "tripod": Placement(x=(0.0, 0.0), y=(-0.15, -0.15), rotation=(np.pi / 2, np.pi / 2), z_offset=0.001),
+        }
 
     def _setup_references(self) -> None:
         super()._setup_references()
         model = self.sim.model
-        self.obj_body_id = {"needle": model.body_name2id(self.needle.root_body), "tripod": model.body_name2id(self.tripod.root_body)}
         self.needle_geom_id = model.geom_name2id(f"{self.needle.naming_prefix}needle")
         self.ring_geom_ids = np.array(
             [model.geom_name2id(f"{self.tripod.naming_prefix}ring_{i}") for i in range(self.tripod.num_ring_geoms)]
         )
-
-    def _setup_observables(self):
-        observables = super()._setup_observables()
-        if not self.use_object_obs:
-            return observables
-        arm_pf = self._get_arm_prefixes(self.robots[0], include_robot_name=False)[0]
-        full_pf = self._get_arm_prefixes(self.robots[0])[0]
-        sensors = []
-        for name in self.obj_body_id:
-            sensors += self._object_sensors(name)
-            sensors.append(self._get_obj_eef_sensor(full_pf, f"{name}_pos", f"{arm_pf}gripper_to_{name}_pos", "object"))
-        for s in sensors:
-            observables[s.__name__] = Observable(name=s.__name__, sensor=s, sampling_rate=self.control_freq)
-        return observables
-
-    def _object_sensors(self, name: str) -> list:
-        body = self.obj_body_id[name]
-
-        @sensor(modality="object")
-        def pos(obs_cache):
-            return np.array(self.sim.data.body_xpos[body])
-
-        @sensor(modality="object")
-        def quat(obs_cache):
-            return convert_quat(np.array(self.sim.data.body_xquat[body]), to="xyzw")
-
-        pos.__name__, quat.__name__ = f"{name}_pos", f"{name}_quat"
-        return [pos, quat]
-
-    # ------------------------------------------------------------------ episodes
-    def _reset_internal(self) -> None:
-        super()._reset_internal()
-        if self.deterministic_reset:
-            return
-        for pos, quat, obj in self.placement_initializer.sample().values():
-            self.sim.data.set_joint_qpos(obj.joints[0], np.concatenate([np.array(pos), np.array(quat)]))
 
     def ring_center(self) -> np.ndarray:
         """(3,) world centre of the ring: the mean of its cell geoms' centres."""
@@ -253,9 +152,6 @@ class Threading_D0(ManipulationEnv):
     def _check_success(self) -> bool:
         """The bar's centre within the ring's half size (0.012 m) of the ring's centre."""
         return bool(np.linalg.norm(self.needle_center() - self.ring_center()) < self.tripod.ring_half_size[1])
-
-    def reward(self, action=None) -> float:
-        return float(self._check_success()) * (1.0 if self.reward_scale is None else self.reward_scale)
 
     def visualize(self, vis_settings) -> None:
         super().visualize(vis_settings=vis_settings)
