@@ -29,6 +29,7 @@ from robosuite.utils.placement_samplers import (
 from robosuite.utils.transform_utils import convert_quat
 
 from isp.errors import ConfigError
+from isp.sim.tabletop import set_yaw_pose, yaw_pose
 
 TABLE_TOP = np.array((0.0, 0.0, 0.8))
 
@@ -153,15 +154,12 @@ class Square_D2(NutAssemblySquare):
     @property
     def peg_pose(self) -> np.ndarray:
         """(4,) [x, y, z, yaw] of the square peg (peg1) in the world."""
-        body = self.sim.model.body_name2id("peg1")
-        quat = self.sim.model.body_quat[body]  # wxyz, a rotation about z only
-        return np.array([*self.sim.model.body_pos[body], 2 * np.arctan2(quat[3], quat[0])])
+        return yaw_pose(self.sim.model, self.sim.model.body_name2id("peg1"))
 
     def set_peg_pose(self, pose: np.ndarray) -> None:
         """Move the square peg to (4,) [x, y, z, yaw] and the round peg out of the scene."""
         model = self.sim.model
-        model.body_pos[model.body_name2id("peg1")] = pose[:3]
-        model.body_quat[model.body_name2id("peg1")] = [np.cos(pose[3] / 2), 0.0, 0.0, np.sin(pose[3] / 2)]
+        set_yaw_pose(model, model.body_name2id("peg1"), np.asarray(pose))
         model.body_pos[model.body_name2id("peg2")][:2] = (-10.0, 0.0)
         self.sim.forward()
 
