@@ -1,5 +1,5 @@
 """MimicGen's HammerCleanup D1, rebuilt asset-free on robosuite 1.5: open a drawer, put the hammer in,
-close the drawer.
+close the drawer. A :class:`isp.sim.tabletop.TabletopTask` (arena, samplers, pose sensors, reward).
 
 Objects (primitive geoms only, robosuite's wood textures: red wood, a light wood handle; sizes are
 half-lengths in metres):
@@ -31,22 +31,18 @@ joint above -0.01 m).
 
 from __future__ import annotations
 
-from typing import Any
-
 import numpy as np
-from robosuite.environments.manipulation.manipulation_env import ManipulationEnv
-from robosuite.models.arenas import TableArena
-from robosuite.models.objects import CompositeBodyObject, CompositeObject, HammerObject
-from robosuite.models.tasks import ManipulationTask
-from robosuite.utils.mjcf_utils import CustomMaterial, find_elements, new_element
-from robosuite.utils.observables import Observable, sensor
-from robosuite.utils.placement_samplers import (
-    SequentialCompositeSampler,
-    UniformRandomSampler,
+from robosuite.models.objects import (
+    CompositeBodyObject,
+    CompositeObject,
+    HammerObject,
+    MujocoObject,
 )
-from robosuite.utils.transform_utils import convert_quat
+from robosuite.utils.mjcf_utils import CustomMaterial, find_elements, new_element
+from robosuite.utils.observables import sensor
 
 from isp.errors import ConfigError
+from isp.sim.tabletop import Placement, TabletopTask, set_yaw_pose, wood, yaw_pose
 
 # (name, half size, position) of the housing's boxes, in the cabinet frame
 HOUSING_BOXES = (
@@ -82,16 +78,6 @@ _ALONG_Y = (np.cos(np.pi / 4), np.sin(np.pi / 4), 0.0, 0.0)  # (w, x, y, z): cyl
 _ALONG_X = (np.cos(np.pi / 4), 0.0, np.sin(np.pi / 4), 0.0)  # cylinder axis z -> x
 
 
-def _material(texture: str, name: str) -> CustomMaterial:
-    return CustomMaterial(
-        texture=texture,
-        tex_name=name,
-        mat_name=f"{name}_mat",
-        tex_attrib={"type": "cube"},
-        mat_attrib={"texrepeat": "1 1", "specular": "0.4", "shininess": "0.1"},
-    )
-
-
 def _composite(name: str, geoms: list[tuple[str, str, tuple, tuple, tuple, CustomMaterial]], half: tuple, sites=None):
     """A jointless CompositeObject of (name, type, size, position, quat, material) geoms, positions
     about its origin."""
@@ -119,7 +105,7 @@ class CabinetObject(CompositeBodyObject):
 
     def __init__(self, name: str = "CabinetObject"):
         identity = (1.0, 0.0, 0.0, 0.0)
-        red, light = _material("WoodRed", "cabinet_wood"), _material("WoodLight", "handle_wood")
+        red, light = wood("WoodRed", "cabinet_wood"), wood("WoodLight", "handle_wood")
         housing = _composite("housing", [(n, "box", s, p, identity, red) for n, s, p in HOUSING_BOXES], half=(0.118, 0.112, 0.065))
         handle = [
             ("handle_left", "cylinder", (HANDLE_RADIUS, STANDOFF_HALF_LENGTH), (-STANDOFF_X, -0.13, 0.04), _ALONG_Y, light),
@@ -181,106 +167,47 @@ class CabinetObject(CompositeBodyObject):
         return 0.15
 
 
-class HammerCleanup_D1(ManipulationEnv):
+class HammerCleanup_D1(TabletopTask):
     """Open the drawer, put the hammer in, close the drawer (MimicGen's HammerCleanup D1)."""
 
     TABLE_FULL_SIZE = (0.8, 0.8, 0.05)
-    TABLE_OFFSET = np.array((-0.2, 0.0, 0.9))
+    TABLE_OFFSET = (-0.2, 0.0, 0.9)
     TABLE_FRICTION = (0.6, 0.005, 0.0001)
-    HAMMER_X, HAMMER_Y, HAMMER_ROTATION = (-0.2, 0.2), (-0.25, -0.13), (0.0, 2 * np.pi)
-    CABINET_X, CABINET_Y, CABINET_ROTATION = (0.0, 0.2), (0.2, 0.3), (-np.pi / 6, np.pi / 6)
+    GRIPPER_TARGETS = ("hammer",)
 
-    def __init__(
-        self,
-        robots,
-        use_object_obs: bool = True,
-        reward_scale: float | None = 1.0,
-        reward_shaping: bool = False,
-        initialization_noise="default",
-        **kwargs: Any,
-    ):
-        if "placement_initializer" in kwargs:
-            raise ConfigError("HammerCleanup_D1 defines its own placement initializer")
-        if reward_shaping:
-            raise ConfigError("HammerCleanup_D1 has only the sparse reward (reward_shaping=False)")
-        self.table_full_size = self.TABLE_FULL_SIZE
-        self.table_offset = self.TABLE_OFFSET
-        self.use_object_obs = use_object_obs
-        self.reward_scale = reward_scale
-        self.reward_shaping = False
-        self.placement_initializer = None
-        super().__init__(robots=robots, initialization_noise=initialization_noise, **kwargs)
-
-    # ------------------------------------------------------------------ model
-    def _load_model(self) -> None:
-        super()._load_model()
-        robot = self.robots[0].robot_model
-        robot.set_base_xpos(robot.base_xpos_offset["table"](self.table_full_size[0]))
-        arena = TableArena(table_full_size=self.table_full_size, table_offset=self.table_offset, table_friction=self.TABLE_FRICTION)
-        arena.set_origin([0, 0, 0])
+    def make_objects(self) -> dict[str, MujocoObject]:
         self.hammer = HammerObject(
             name="hammer", handle_length=(0.045, 0.05), handle_radius=(0.012, 0.012), head_density_ratio=1.0, rng=self.rng
         )
         self.cabinet = CabinetObject("CabinetObject")
-        self.placement_initializer = SequentialCompositeSampler(name="ObjectSampler")
-        for name, obj, x, y, rotation, axis, z_offset in (
-            ("hammer", self.hammer, self.HAMMER_X, self.HAMMER_Y, self.HAMMER_ROTATION, "y", 0.02),
-            ("drawer", self.cabinet, self.CABINET_X, self.CABINET_Y, self.CABINET_ROTATION, "z", 0.03),
-        ):
-            # the hammer's lying pose is its init_quat: turning it about the sampler's y turns it on the table
-            self.placement_initializer.append_sampler(
-                UniformRandomSampler(
-                    name=f"ObjectSampler-{name}",
-                    mujoco_objects=obj,
-                    x_range=x,
-                    y_range=y,
-                    rotation=rotation,
-                    rotation_axis=axis,
-                    ensure_object_boundary_in_range=False,
-                    ensure_valid_placement=True,
-                    reference_pos=self.table_offset,
-                    z_offset=z_offset,
-                    rng=self.rng,
-                )
-            )
-        self.model = ManipulationTask(
-            mujoco_arena=arena,
-            mujoco_robots=[r.robot_model for r in self.robots],
-            mujoco_objects=[self.hammer, self.cabinet],
-        )
+        return {"hammer": self.hammer, "cabinet": self.cabinet}
+
+    def placements(self) -> dict[str, Placement]:
+        # the hammer lies on its side in its init_quat: a turn about the sampler's y turns it on the table
+        return {
+            "hammer": Placement(x=(-0.2, 0.2), y=(-0.25, -0.13), rotation=(0.0, 2 * np.pi), z_offset=0.02, axis="y"),
+            "cabinet": Placement(x=(0.0, 0.2), y=(0.2, 0.3), rotation=(-np.pi / 6, np.pi / 6), z_offset=0.03),
+        }
+
+    def place(self, obj: MujocoObject, pos: np.ndarray, quat: np.ndarray) -> None:
+        """The hammer on its free joint; the cabinet (a fixed body) in the model, its base at CABINET_Z."""
+        if obj is self.cabinet:
+            self.set_cabinet_pose(np.array([pos[0], pos[1], CABINET_Z, 2 * np.arctan2(quat[3], quat[0])]))
+        else:
+            super().place(obj, pos, quat)
 
     def _setup_references(self) -> None:
         super()._setup_references()
         model = self.sim.model
-        self.hammer_body_id = model.body_name2id(self.hammer.root_body)
-        self.cabinet_body_id = model.body_name2id(self.cabinet.root_body)
+        self.hammer_body_id = self.obj_body_id["hammer"]
+        self.cabinet_body_id = self.obj_body_id["cabinet"]
         self.drawer_body_id = model.body_name2id(self.cabinet.drawer_body)
         self.drawer_qpos_addr = model.get_joint_qpos_addr(self.cabinet.joints[0])
         self.handle_site_id = model.site_name2id(self.cabinet.handle_site)
-        quat = model.body_quat[self.cabinet_body_id]  # wxyz, a rotation about z only
-        self._cabinet_pose = np.array([*model.body_pos[self.cabinet_body_id], 2 * np.arctan2(quat[3], quat[0])])
+        self._cabinet_pose = yaw_pose(model, self.cabinet_body_id)
 
-    def _setup_observables(self):
-        observables = super()._setup_observables()
-        if not self.use_object_obs:
-            return observables
+    def extra_sensors(self) -> list:
         data = self.sim.data
-
-        @sensor(modality="object")
-        def hammer_pos(obs_cache):
-            return np.array(data.body_xpos[self.hammer_body_id])
-
-        @sensor(modality="object")
-        def hammer_quat(obs_cache):
-            return convert_quat(np.array(data.body_xquat[self.hammer_body_id]), to="xyzw")
-
-        @sensor(modality="object")
-        def cabinet_pos(obs_cache):
-            return np.array(data.body_xpos[self.cabinet_body_id])
-
-        @sensor(modality="object")
-        def cabinet_quat(obs_cache):
-            return convert_quat(np.array(data.body_xquat[self.cabinet_body_id]), to="xyzw")
 
         @sensor(modality="object")
         def drawer_handle_pos(obs_cache):
@@ -290,16 +217,7 @@ class HammerCleanup_D1(ManipulationEnv):
         def drawer_joint_pos(obs_cache):
             return np.array([self.drawer_qpos])
 
-        sensors = [hammer_pos, hammer_quat, cabinet_pos, cabinet_quat, drawer_handle_pos, drawer_joint_pos]
-        arm_prefixes = self._get_arm_prefixes(self.robots[0], include_robot_name=False)
-        full_prefixes = self._get_arm_prefixes(self.robots[0])
-        sensors += [
-            self._get_obj_eef_sensor(full, "hammer_pos", f"{arm}gripper_to_hammer_pos", "object")
-            for arm, full in zip(arm_prefixes, full_prefixes)
-        ]
-        for s in sensors:
-            observables[s.__name__] = Observable(name=s.__name__, sensor=s, sampling_rate=self.control_freq)
-        return observables
+        return [drawer_handle_pos, drawer_joint_pos]
 
     # ------------------------------------------------------------------ episode state
     @property
@@ -317,8 +235,7 @@ class HammerCleanup_D1(ManipulationEnv):
         if pose.shape != (4,) or not np.all(np.isfinite(pose)):
             raise ConfigError(f"HammerCleanup_D1 cabinet_pose: expected a finite (4,) [x, y, z, yaw], got shape {pose.shape}")
         self._cabinet_pose = pose
-        self.sim.model.body_pos[self.cabinet_body_id] = pose[:3]
-        self.sim.model.body_quat[self.cabinet_body_id] = [np.cos(pose[3] / 2), 0.0, 0.0, np.sin(pose[3] / 2)]
+        set_yaw_pose(self.sim.model, self.cabinet_body_id, pose)
         self.sim.forward()
 
     def episode_task_state(self) -> dict[str, np.ndarray]:
@@ -330,28 +247,12 @@ class HammerCleanup_D1(ManipulationEnv):
             raise ConfigError(f"HammerCleanup_D1 task state needs exactly 'cabinet_pose', got keys {sorted(state)}")
         self.set_cabinet_pose(state["cabinet_pose"])
 
-    def _reset_internal(self) -> None:
-        """Stock reset (drawer closed), then the hammer on its free joint and the cabinet's model pose."""
-        super()._reset_internal()
-        if self.deterministic_reset:
-            return
-        for pos, quat, obj in self.placement_initializer.sample().values():
-            if obj is self.cabinet:
-                yaw = 2 * np.arctan2(quat[3], quat[0])
-                self.set_cabinet_pose(np.array([pos[0], pos[1], CABINET_Z, yaw]))
-            else:
-                self.sim.data.set_joint_qpos(obj.joints[0], np.concatenate([np.array(pos), np.array(quat)]))
-        self.sim.forward()
-
     # ------------------------------------------------------------------ task
     def hammer_in_drawer(self) -> bool:
         return bool(self.check_contact(self.cabinet.bottom_geom, self.hammer))
 
     def drawer_closed(self) -> bool:
         return self.drawer_qpos > CLOSED_ABOVE
-
-    def reward(self, action=None) -> float:
-        return float(self._check_success()) * (self.reward_scale or 1.0)
 
     def _check_success(self) -> bool:
         """The hammer touches the drawer's bottom plate and the drawer is closed."""
