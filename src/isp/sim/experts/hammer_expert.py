@@ -133,18 +133,23 @@ class HammerCleanupExpert(PrimitiveExpert):
 
         point, yaw = locate()
         rot = self.approach_rotation(point, yaw)
-        above = point + [0.0, 0.0, self.handle_approach]
-        yield Move(above, rot, OPEN)
-        yield from self.servo(above, rot, OPEN, iterations=2)
-        offset = self.target[0] - above
-        offset[2] = 0.0
-        yield Move(point + offset, rot, OPEN, settle=2, speed=0.7)
-        yield from self.wait_still(max_steps=12, tol=0.002)
+        yield from self.descend_onto(point, rot, OPEN, servo_iterations=2, max_steps=12, tol=0.002)
         yield Move(self.target[0], rot, CLOSE, settle=self.handle_close_steps)
         yield from self.wait_fingers(max_steps=10)
         if not self.holding():
             yield Move(self.target[0] + [0.0, 0.0, self.handle_approach], rot, OPEN, settle=4)
             yield from self.grasp(locate, approach=self.handle_approach)
+
+    def descend_onto(self, point: np.ndarray, rot: np.ndarray, gripper: float, servo_iterations: int, max_steps: int, tol: float) -> Iterator[Move]:
+        """``handle_approach`` above ``point``, servo over it, descend keeping the servo's horizontal
+        correction, and wait until the hand is still (``max_steps``, ``tol`` as in ``wait_still``)."""
+        above = point + [0.0, 0.0, self.handle_approach]
+        yield Move(above, rot, gripper)
+        yield from self.servo(above, rot, gripper, iterations=servo_iterations)
+        offset = self.target[0] - above
+        offset[2] = 0.0
+        yield Move(point + offset, rot, gripper, settle=2, speed=0.7)
+        yield from self.wait_still(max_steps=max_steps, tol=tol)
 
     def slide(self, goal_q: float) -> Iterator[Move]:
         """With the handle grasped, move the hand along the drawer's axis by ``goal_q - q``."""
@@ -172,13 +177,7 @@ class HammerCleanupExpert(PrimitiveExpert):
         yaw = self.grasp_yaw(self.cabinet_yaw(), 2)
         point = self.handle() - self.push_offset * self.drawer_axis()
         rot = self.approach_rotation(point, yaw)
-        above = point + [0.0, 0.0, self.handle_approach]
-        yield Move(above, rot, CLOSE)
-        yield from self.servo(above, rot, CLOSE, iterations=1)
-        offset = self.target[0] - above
-        offset[2] = 0.0
-        yield Move(point + offset, rot, CLOSE, settle=2, speed=0.7)
-        yield from self.wait_still(max_steps=10, tol=0.003)
+        yield from self.descend_onto(point, rot, CLOSE, servo_iterations=1, max_steps=10, tol=0.003)
         pos, rot = self.target
         travel = self.push_offset - HANDLE_RADIUS - CLOSED_OUTER + (self.push_past - self.task.drawer_qpos)
         yield Move(pos + travel * self.drawer_axis(), rot, CLOSE, settle=2, speed=self.pull_speed)

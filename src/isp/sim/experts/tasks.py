@@ -40,18 +40,18 @@ class PrimitiveExpert(WaypointExpert):
     close_steps = 15
     open_steps = 8
 
-    def wait_still(self, max_steps: int = 30, tol: float = 0.001) -> Iterator[Move]:
-        """Hold the command until the grip site moves less than ``tol`` metres per step (the OSC
-        controller lags a moving target by several centimetres and overshoots a little)."""
+    def wait_still(self, max_steps: int = 30, tol: float = 0.001, still_steps: int = 2) -> Iterator[Move]:
+        """Hold the command until the grip site moves less than ``tol`` metres per step for
+        ``still_steps`` steps in a row (the OSC controller lags a moving target by several centimetres
+        and overshoots a little: one still step can be the turning point of an overshoot)."""
         previous, _ = self.env.eef_pose()
         still = 0
         for _ in range(max_steps):
             pos, rot = self.target
             yield Move(pos, rot, self._gripper)
             current, _ = self.env.eef_pose()
-            # two still steps in a row: not just the turning point of an overshoot
             still = still + 1 if np.linalg.norm(current - previous) < tol else 0
-            if still >= 2:
+            if still >= still_steps:
                 return
             previous = current
 
@@ -76,8 +76,9 @@ class PrimitiveExpert(WaypointExpert):
         return float(q[0] - q[1])
 
     def holding(self) -> bool:
-        """Fingers stopped between fully closed and open: something is between them."""
-        return self.empty_grip < self.opening() < self.open_grip
+        """Commanded closed and the fingers stopped between fully closed and open: something is
+        between them (fingers still re-opening after a missed grasp are not a grip)."""
+        return self._gripper == CLOSE and self.empty_grip < self.opening() < self.open_grip
 
     def wait_fingers(self, max_steps: int = 20) -> Iterator[Move]:
         """Hold the pose until the fingers stop moving."""
@@ -505,7 +506,7 @@ class PickPlaceExpert(PrimitiveExpert):
             transit = max(pos[2], self.obstacle_top(name) + self.object_clearance + self.finger_length)
             yield Move(np.array([point[0], point[1], transit]), rot, OPEN)
             yield from self.grasp(lambda name=name: self.locate(name), approach=0.06)
-            if not (self._gripper == CLOSE and self.holding()):  # the last try closed on nothing
+            if not self.holding():  # the last try closed on nothing
                 continue
             obj = self._object(name)
             # carry height: the object's bottom clears the walls and the other objects

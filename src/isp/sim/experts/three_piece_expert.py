@@ -32,7 +32,7 @@ class ThreePieceAssemblyExpert(PrimitiveExpert):
     align_tries = 3  # corrections at the entry height
     slow_down, slow_speed = 0.05, 0.3  # the last 5 cm of a carry (down to the entry) at 30% speed
     push_speed = 0.5  # from the entry down to the goal
-    settle_tol, settle_steps = 0.0005, 4  # m per step, steps in a row: see wait_settled
+    settle_tol, settle_steps = 0.0005, 4  # m per step, steps in a row before aligning a carried piece
 
     def piece(self, name: str) -> tuple[np.ndarray, float]:
         """(body origin (3,), yaw) of ``base``, ``piece_1`` or ``piece_2``."""
@@ -75,30 +75,15 @@ class ThreePieceAssemblyExpert(PrimitiveExpert):
         at_entry = np.array([goal[0], goal[1], entry])
         yield from self.carry(root, at_entry, goal_yaw, order, speed=self.slow_speed)
         for _ in range(self.align_tries):
-            yield from self.wait_settled()
+            # carrying a piece, the hand sways slowly about its target (a period of about 2 s, up
+            # to 1 cm): wait for several still steps, two can be a turning point of the sway
+            yield from self.wait_still(max_steps=40, tol=self.settle_tol, still_steps=self.settle_steps)
             if self._aligned(name, goal[:2], tol):
                 break
             yield from self.carry(root, at_entry, goal_yaw, order, speed=0.3)
         yield from self.carry(root, goal, goal_yaw, order, settle=4, speed=self.push_speed)
         yield from self.wait_still()
         yield from self.release(retreat=0.08)
-
-    def wait_settled(self, max_steps: int = 40, tol: float | None = None, still_steps: int | None = None) -> Iterator[Move]:
-        """Hold the command until the grip site has moved less than ``tol`` metres per step for
-        ``still_steps`` steps in a row. Carrying a piece, the hand sways slowly about its target (a
-        period of about 2 s, up to 1 cm); :meth:`wait_still`'s two still steps can be a turning point."""
-        tol = self.settle_tol if tol is None else tol
-        still_steps = self.settle_steps if still_steps is None else still_steps
-        previous, _ = self.env.eef_pose()
-        still = 0
-        for _ in range(max_steps):
-            pos, rot = self.target
-            yield Move(pos, rot, self._gripper)
-            current, _ = self.env.eef_pose()
-            still = still + 1 if np.linalg.norm(current - previous) < tol else 0
-            if still >= still_steps:
-                return
-            previous = current
 
     def _aligned(self, name: str, xy: np.ndarray, tol: tuple[float, float]) -> bool:
         """The piece's origin within ``tol`` = (across, along its local y axis) of ``xy``."""
