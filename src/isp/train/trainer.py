@@ -532,6 +532,7 @@ class Trainer:
                 stop = dist_utils.broadcast_flag(self.session_elapsed() >= 60 * tc.time_limit_min, ctx, self.device)
                 if stop:
                     self._time_stopped = True
+                    self._bar.total = self.step  # the bar ends where the session does
                     self.report_info["stopped"] = (
                         f"time limit of {tc.time_limit_min:g} min reached at step {self.step}; "
                         f"continue with `isp train --resume {self.run_dir}`"
