@@ -102,7 +102,15 @@ class CameraPipeline:
         return cls(**data)
 
     @classmethod
-    def from_metadata(cls, metadata: dict[str, Any]) -> "CameraPipeline":
-        """The pipeline stored under ``metadata["camera"]`` of a checkpoint; identity when absent."""
+    def from_metadata(cls, metadata: dict[str, Any] | None, where: str | None = None) -> "CameraPipeline":
+        """The pipeline stored under ``metadata["camera"]`` of a checkpoint; identity when absent.
+        A bad entry is a ConfigError prefixed by ``where`` (e.g. the checkpoint's config.json)."""
         camera = (metadata or {}).get("camera")
-        return cls() if camera is None else cls.from_dict(camera)
+        if camera is None:
+            return cls()
+        try:
+            return cls.from_dict(camera)
+        except ConfigError as exc:
+            if where is None:
+                raise
+            raise ConfigError(f"{where}: metadata.camera: {exc}") from None

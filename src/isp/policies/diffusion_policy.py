@@ -36,6 +36,11 @@ def encode_images(encoder: ResNetImageEncoder, image: torch.Tensor) -> torch.Ten
     return encoder(image.flatten(0, 1)).view(B, T, -1)
 
 
+def image_encoder_for(config: DiffusionPolicyConfig) -> ResNetImageEncoder:
+    """The ResNet-18 image encoder of a config's ``image_feature_dim``, ``resnet_width``, ``num_keypoints``."""
+    return ResNetImageEncoder(config.image_feature_dim, config.resnet_width, config.num_keypoints)
+
+
 @dataclasses.dataclass
 class DiffusionPolicyConfig(DiffusionConfig):
     """Diffusion Policy sizes (defaults: the U-Net of the paper's comparison, 256/512/1024).
@@ -76,7 +81,7 @@ class DiffusionPolicy(DiffusionPolicyBase):
 
     def __init__(self, config: DiffusionPolicyConfig):
         super().__init__(config)
-        self.image_encoder = ResNetImageEncoder(config.image_feature_dim, config.resnet_width, config.num_keypoints)
+        self.image_encoder = image_encoder_for(config)
         cond_dim = config.n_obs_steps * (config.image_feature_dim + PROPRIO_DIM)
         self.unet = self.build_unet(ACTION_DIM, cond_dim)
 

@@ -30,17 +30,22 @@ from torch import nn
 from isp.geometry.actions import ACTION_DIM
 from isp.geometry.groups import cyclic_group_z
 from isp.nn.group_sampling import FrameDecoder, vectors_to_frames
-from isp.nn.resnet import ResNetImageEncoder
 from isp.policies.base import register_policy
-from isp.policies.diffusion import DiffusionConfig, DiffusionPolicyBase
-from isp.policies.diffusion_policy import PROPRIO_DIM, encode_images, proprio_features
+from isp.policies.diffusion import DiffusionPolicyBase
+from isp.policies.diffusion_policy import (
+    PROPRIO_DIM,
+    DiffusionPolicyConfig,
+    encode_images,
+    image_encoder_for,
+    proprio_features,
+)
 
 # 3-vector blocks of the proprioception [pos, c1, c2, gripper(2)] and of the action [pos, c1, c2, gripper]
 _VECTOR_BLOCKS = 3
 
 
 @dataclasses.dataclass
-class EquiDiffConfig(DiffusionConfig):
+class EquiDiffConfig(DiffusionPolicyConfig):
     """EquiDiff sizes (defaults: the published MimicGen config).
 
     Attributes:
@@ -50,7 +55,8 @@ class EquiDiffConfig(DiffusionConfig):
         action_embed_dim: channels of the lifted action per group element.
         enc_hidden: observation feature size per group element and observation step.
         kernel_size, n_groups, step_embed_dim: U-Net settings (DiffusionConfig's).
-        resnet_width, num_keypoints, image_feature_dim: the invariant image encoder.
+        resnet_width, num_keypoints, image_feature_dim (DiffusionPolicyConfig's): the invariant
+            image encoder.
     """
 
     presets: ClassVar[dict[str, dict[str, Any]]] = {
@@ -70,9 +76,6 @@ class EquiDiffConfig(DiffusionConfig):
     down_dims: tuple[int, ...] = (512, 1024, 2048)
     action_embed_dim: int = 64
     enc_hidden: int = 128
-    resnet_width: int = 64
-    num_keypoints: int = 32
-    image_feature_dim: int = 64
 
 
 @register_policy
@@ -88,7 +91,7 @@ class EquiDiff(DiffusionPolicyBase):
         # per element u(h) = [gripper, pos, c1, c2] -> (mean_h u_grip(h), (1/|H|) sum_h h u_vec(h));
         # the decoder also holds the group matrices (float64-exact after .double())
         self.decoder = FrameDecoder(cyclic_group_z(config.group_order), n_scalars=1, n_vectors=_VECTOR_BLOCKS)
-        self.image_encoder = ResNetImageEncoder(config.image_feature_dim, config.resnet_width, config.num_keypoints)
+        self.image_encoder = image_encoder_for(config)
         hidden = config.enc_hidden
         self.obs_mlp = nn.Sequential(nn.Linear(config.image_feature_dim + PROPRIO_DIM, hidden), nn.Mish(), nn.Linear(hidden, hidden))
         self.action_embed = nn.Sequential(nn.Linear(ACTION_DIM, config.action_embed_dim), nn.ReLU())

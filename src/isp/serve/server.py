@@ -343,10 +343,7 @@ class PolicyServer:
 def load_camera(checkpoint: str | os.PathLike, payload: dict[str, Any] | None = None) -> CameraPipeline:
     """The camera pipeline stored in a checkpoint's metadata (identity when none is stored)."""
     payload = read_checkpoint(checkpoint) if payload is None else payload
-    try:
-        return CameraPipeline.from_metadata(payload.get("metadata", {}))
-    except ConfigError as exc:
-        raise ConfigError(f"{os.path.join(checkpoint, CONFIG_FILE)}: metadata.camera: {exc}") from None
+    return CameraPipeline.from_metadata(payload.get("metadata"), where=os.path.join(checkpoint, CONFIG_FILE))
 
 
 def tls_context(cert: str | os.PathLike, key: str | os.PathLike) -> ssl.SSLContext:

@@ -31,12 +31,11 @@ import h5py
 import numpy as np
 
 from isp.errors import DatasetError
+from isp.geometry.actions import to_rotvec_action
 from isp.geometry.rotations import (
     matrix_to_quat,
     matrix_to_rot6d,
-    matrix_to_rotvec,
     quat_to_matrix,
-    rot6d_to_matrix,
     rotvec_to_matrix,
 )
 
@@ -260,8 +259,7 @@ def _convert_demo(demo: h5py.Group, data: h5py.Group, name: str, scaling: DeltaS
             elif key != "robot0_eef_quat_hand":
                 demo[group].copy(demo[group][key], target, name=key)
     absolute = delta_to_absolute(actions, states, scaling, replayer)
-    rotvec = matrix_to_rotvec(rot6d_to_matrix(absolute[:, 3:9]))
-    out.create_dataset("actions", data=np.concatenate([absolute[:, :3], rotvec, absolute[:, 9:]], 1))
+    out.create_dataset("actions", data=to_rotvec_action(absolute))
     out.create_dataset("actions_10d", data=absolute)
     out.attrs["num_samples"] = int(actions.shape[0])
     return int(actions.shape[0])

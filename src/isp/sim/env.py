@@ -310,17 +310,8 @@ def _robosuite_version() -> str:
     return robosuite.__version__
 
 
-def make_env(
-    task: str,
-    image_size: int = 84,
-    seed: int | None = None,
-    camera_fovy: float = DEFAULT_FOVY,
-    camera_pos: tuple[float, float, float] = DEFAULT_CAMERA_POS,
-    horizon: int | None = None,
-    render: bool = True,
-) -> SimEnv:
-    """Build a task (``isp.sim.TASKS``) with the eye-in-hand camera; see :class:`SimEnv`."""
-    return SimEnv(task, image_size=image_size, seed=seed, camera_fovy=camera_fovy, camera_pos=camera_pos, horizon=horizon, render=render)
+#: Build a task (``isp.sim.TASKS``) with the eye-in-hand camera: the :class:`SimEnv` constructor.
+make_env = SimEnv
 
 
 def env_kwargs_from_args(env_args: dict[str, Any] | str) -> dict[str, Any]:

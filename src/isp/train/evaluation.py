@@ -58,10 +58,7 @@ class LoadedAgentFactory:
 
 def checkpoint_camera(checkpoint: str | os.PathLike) -> CameraPipeline:
     """The camera pipeline a checkpoint was trained with (``metadata["camera"]``; identity if absent)."""
-    try:
-        return CameraPipeline.from_metadata(read_checkpoint(checkpoint).get("metadata", {}))
-    except ConfigError as exc:
-        raise CheckpointError(f"{checkpoint}: metadata.camera: {exc}") from None
+    return CameraPipeline.from_metadata(read_checkpoint(checkpoint).get("metadata"), where=str(checkpoint))
 
 
 def eval_env_kwargs(dataset_path: str | os.PathLike | None, task: str) -> dict[str, Any]:
