@@ -2,14 +2,17 @@
 
 from __future__ import annotations
 
+import ctypes
 import json
 import threading
 import time
 import urllib.request
+from concurrent.futures import ThreadPoolExecutor
 
 import msgpack
 import numpy as np
 import pytest
+import torch
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
@@ -29,6 +32,42 @@ def rng():
 
 def raw(url):
     return connect(url, compression=None, proxy=None, max_size=None)
+
+
+def openmp_threads() -> int:
+    """The calling thread's OpenMP thread count, read as is: torch.get_num_threads() would first apply
+    the process-wide count, which torch does lazily, at a thread's first parallel ATen op, so oneDNN
+    convolutions and MKL matmuls that come before it run with OpenMP's default."""
+    try:
+        return ctypes.CDLL(None).omp_get_max_threads()
+    except AttributeError:
+        pytest.skip("this torch build exposes no OpenMP runtime")
+
+
+@pytest.fixture
+def unusual_threads():
+    """Torch set to a thread count that a new thread does not start with; restored afterwards."""
+    with ThreadPoolExecutor(1) as pool:
+        fresh = pool.submit(openmp_threads).result()
+    before = torch.get_num_threads()
+    threads = 2 if fresh == 1 else 1
+    torch.set_num_threads(threads)
+    try:
+        yield threads
+    finally:
+        torch.set_num_threads(before)
+
+
+def test_inference_thread_uses_the_servers_thread_count(policy, unusual_threads):
+    """The worker computes with the creating thread's count (or ``num_threads``), from its first op on."""
+    for server, threads in ((PolicyServer(policy), unusual_threads), (PolicyServer(policy, num_threads=3), 3)):
+        try:
+            assert server.num_threads == threads
+            assert server._worker.submit(openmp_threads).result() == threads
+        finally:
+            server._worker.shutdown()
+    with pytest.raises(ConfigError, match="num_threads must be at least 1"):
+        PolicyServer(policy, num_threads=0)
 
 
 def wait_for(predicate, timeout=5.0):
@@ -305,8 +344,9 @@ def test_health_answered_while_inference_runs(server, rng):
         release.set()
 
 
-def test_policy_state_is_per_session(rng):
-    """ACT's temporal ensembling keeps chunks inside the policy: interleaved robots must not mix them."""
+def test_policy_state_is_per_session(rng, unusual_threads):
+    """ACT's temporal ensembling keeps chunks inside the policy: interleaved robots must not mix them
+    (each session's deep copy answers bit for bit as the original)."""
     import isp
 
     act = isp.make_policy("act", preset="tiny", temporal_ensemble=True, n_action_steps=2).eval()
@@ -319,16 +359,16 @@ def test_policy_state_is_per_session(rng):
     with ServerThread(PolicyServer(act)) as server, PolicyClient(server.url) as a, PolicyClient(server.url) as b:
         assert a.metadata["model_per_session"]
         for i in range(3):
-            np.testing.assert_allclose(a.get_action(frames["a"][i]), expected["a"][i], rtol=1e-6, atol=1e-6)
-            np.testing.assert_allclose(b.get_action(frames["b"][i]), expected["b"][i], rtol=1e-6, atol=1e-6)
+            np.testing.assert_array_equal(a.get_action(frames["a"][i]), expected["a"][i])
+            np.testing.assert_array_equal(b.get_action(frames["b"][i]), expected["b"][i])
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["isp_so3"])
-def test_serves_isp(name, rng):
-    """The paper's policy through the server answers as it does in-process (ACT: test above)."""
+def test_serves_isp(name, rng, unusual_threads):
+    """The paper's policy through the server answers as it does in-process (ACT: test above), bit for
+    bit also when this thread's torch thread count is not the one a new thread starts with."""
     import isp
-    import torch
 
     torch.manual_seed(0)
     policy = isp.make_policy(name, preset="tiny").eval()

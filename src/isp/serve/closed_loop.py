@@ -5,7 +5,9 @@ whose every action chunk comes from a policy server (loaded from the checkpoint,
 included), and, separately, an in-process :class:`SeededAgent` on the same checkpoint and seeds.
 Both seed their sampling with the episode seed, so a correct deployment path gives the same
 actions, hence the same episodes: per-episode success, max reward and length are compared, and
-(with ``workers=1``) a digest of every action chunk.
+(with ``workers=1``) a digest of every action chunk. Both sides compute with the same number of torch
+threads (a different count splits reductions differently): this process's, or with worker processes,
+``cpu_count // workers`` in each worker and on the server.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ from dataclasses import dataclass, field
 from typing import Any, Callable, Sequence
 
 import numpy as np
+import torch
 
 from isp.policies.base import load_policy
 from isp.serve.remote_agent import RemoteAgent
@@ -25,9 +28,12 @@ from isp.serve.session import SeededAgent
 
 
 class LocalAgent(SeededAgent):
-    """The in-process reference: the checkpoint's policy behind its own camera pipeline, as on the server."""
+    """The in-process reference: the checkpoint's policy behind its own camera pipeline, as on the server;
+    ``threads`` sets torch's thread count (a worker process starts with torch's default)."""
 
-    def __init__(self, checkpoint: str, device: str = "cpu"):
+    def __init__(self, checkpoint: str, device: str = "cpu", threads: int | None = None):
+        if threads is not None:
+            torch.set_num_threads(threads)
         super().__init__(load_policy(checkpoint, map_location=device), device, camera=load_camera(checkpoint))
 
 
@@ -117,9 +123,10 @@ def compare_closed_loop(
     from isp.sim.evaluate import evaluate
 
     checkpoint = str(checkpoint)
-    local_factory = ChunkRecorder(functools.partial(LocalAgent, checkpoint, device))
+    threads = None if workers <= 1 else max(1, (os.cpu_count() or 1) // workers)  # workers share the cores
+    local_factory = ChunkRecorder(functools.partial(LocalAgent, checkpoint, device, threads))
     local = evaluate(local_factory if workers <= 1 else local_factory.factory, task, seeds, workers=workers, env_kwargs=env_kwargs, progress=False)
-    with ServerThread(server_from_checkpoint(checkpoint, device=device)) as server:
+    with ServerThread(server_from_checkpoint(checkpoint, device=device, num_threads=threads)) as server:
         remote_factory = ChunkRecorder(functools.partial(RemoteAgent, server.url))
         try:
             remote = evaluate(remote_factory if workers <= 1 else remote_factory.factory, task, seeds, workers=workers, env_kwargs=env_kwargs, progress=False)

@@ -8,6 +8,9 @@
   while a chunk is computed; each session has at most one request in flight (a second one is
   answered ``busy``) and the work queue holds at most ``max_sessions`` jobs, those of clients
   that disconnected included (they are skipped, not computed, when their turn comes).
+  The worker runs torch with ``num_threads`` intra-op threads, by default those of the thread that
+  built the server (a new thread would start with OpenMP's default, the core count, and a different
+  reduction split), so on CPU a served policy answers bit for bit what it answers in-process.
 * Memory is bounded: at most ``max_sessions`` connections (more are refused with HTTP 503),
   messages over ``max_payload`` bytes close the connection (WebSocket code 1009), at most
   ``MAX_QUEUE`` unread messages per connection, sessions dropped on disconnect.
@@ -92,6 +95,7 @@ class PolicyServer:
         device: str = "cpu",
         checkpoint_metadata: dict[str, Any] | None = None,
         ssl_context: ssl.SSLContext | None = None,
+        num_threads: int | None = None,
     ):
         if not is_loopback(host) and not token:
             raise ConfigError(f"binding {host!r} reaches beyond loopback: a --token is required (or bind 127.0.0.1)")
@@ -99,6 +103,9 @@ class PolicyServer:
             raise ConfigError(f"max_payload must be at least 1024 bytes, got {max_payload}")
         if max_sessions < 1:
             raise ConfigError(f"max_sessions must be at least 1, got {max_sessions}")
+        self.num_threads = torch.get_num_threads() if num_threads is None else num_threads
+        if self.num_threads < 1:
+            raise ConfigError(f"num_threads must be at least 1, got {self.num_threads}")
         self.device = torch.device(device)
         self.policy = policy.to(self.device).eval()
         self.camera = camera or CameraPipeline()
@@ -111,7 +118,9 @@ class PolicyServer:
         self.per_session_model = type(policy).reset is not Policy.reset
         self.sessions: dict[int, Session | None] = {}  # None: being set up
         self._ids = itertools.count(1)
-        self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="isp-infer")
+        self._worker = ThreadPoolExecutor(
+            max_workers=1, thread_name_prefix="isp-infer", initializer=torch.set_num_threads, initargs=(self.num_threads,)
+        )
         self._jobs = 0  # observe/infer jobs submitted to the worker and not finished
         self._server: Server | None = None
         self._started = time.monotonic()
