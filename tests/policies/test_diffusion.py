@@ -257,3 +257,24 @@ def test_no_host_to_device_copies_inside_the_loop(sampler, steps, generator):
     obs = make_obs(2, ToyConfig(), generator)
     assert count_transfers(ToyPolicy(ToyConfig()).eval(), obs, steps, sampler) == ["aten._to_copy.default"]  # the noise, once
     assert len(count_transfers(CopyingPolicy(ToyConfig()).eval(), obs, steps, sampler)) == steps + 1
+
+
+def test_eef_offset_frame_subtracts_the_current_pose_and_commutes_with_world_rotations(generator):
+    """The chunk minus (p_x, R_x e0, R_x e1, 0): an exact round trip, and g (a - pose) = g a - g pose,
+    so an H-equivariant denoiser of the offsets is an H-equivariant policy."""
+    from isp.geometry.actions import rotate_action, rotate_observation
+    from isp.geometry.rotations import quat_to_matrix
+
+    policy = ToyPolicy(ToyConfig(action_frame="eef_offset")).double()
+    obs = {k: v.double() if v.is_floating_point() else v for k, v in make_obs(3, policy.config, generator).items()}
+    action = make_action(3, policy.config, generator).double()
+    model = policy.action_to_model(obs, action)
+    R_x = quat_to_matrix(obs["eef_quat"][:, -1:])
+    assert torch.allclose(model[..., :3], action[..., :3] - obs["eef_pos"][:, -1:], atol=1e-15)
+    assert torch.allclose(model[..., 3:6], action[..., 3:6] - R_x[..., :, 0], atol=1e-15)
+    assert torch.allclose(model[..., 6:9], action[..., 6:9] - R_x[..., :, 1], atol=1e-15)
+    assert torch.equal(model[..., 9:], action[..., 9:])
+    assert torch.allclose(policy.action_from_model(obs, model), action, atol=1e-15)
+    g = random_rotations(1, generator).double().view(1, 1, 3, 3)
+    moved = policy.action_to_model(rotate_observation(obs, g), rotate_action(action, g))
+    assert torch.allclose(moved, rotate_action(model, g), atol=1e-13)

@@ -127,3 +127,12 @@ def test_sampling_copies_nothing_to_the_device_per_step():
     policy = make("isp_so3").eval()
     obs = random_obs(policy.config, 1, torch.Generator().manual_seed(7), torch.float32)
     assert count_transfers(policy, obs, 4, "ddim") == ["aten._to_copy.default"]  # the CPU-drawn noise, once
+
+
+@pytest.mark.parametrize("name", ["isp_so3", "isp_so2"])
+def test_eef_offset_frame_keeps_the_symmetry_group(name):
+    """Predicting the chunk minus the current pose keeps H (the frame map commutes with g:
+    tests/policies/test_diffusion.py), and the denoiser itself is unchanged."""
+    policy = make(name, action_frame="eef_offset")
+    assert policy.config.is_equivariant
+    assert torch.equal(policy.symmetry_group(), make(name).symmetry_group())

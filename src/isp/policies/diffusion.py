@@ -22,12 +22,22 @@ A subclass implements ``encode_obs(obs) -> cond`` (any tensor or structure) and
 ``denoise_with_cond(cond, noisy_action, timestep) -> eps``; the observation is encoded once
 per ``predict_action`` however many denoising steps follow.
 
-``action_frame="gripper"`` (the delta-control rows of the paper's Appendix G) makes the network
-predict the chunk relative to the current gripper pose (p_x, R_x), in normalised units:
+``action_frame`` chooses what the network predicts; the data and ``predict_action`` stay absolute
+world-frame actions whatever it is:
 
-    (p, R, g) -> (R_x^T (p - p_x), R_x^T R, g),     inverse (p', R', g) -> (p_x + R_x p', R_x R', g);
+* "world": the absolute chunk (p, R[:, 0], R[:, 1], g) in normalised units (the paper).
+* "eef_offset": the chunk minus the current gripper pose (p_x, R_x), in world axes,
 
-the data and ``predict_action`` stay absolute world-frame actions.
+      (p, r0, r1, g) -> (p - p_x, r0 - R_x e0, r1 - R_x e1, g),     inverse: add the pose back.
+
+  Differences of positions and of rotation columns are vectors, so a world rotation acts on them
+  as on the absolute chunk and an H-equivariant network stays H-equivariant; the network no
+  longer has to carry the current pose from its condition to its output to millimetre precision,
+  which is what a small network trained for minutes fails at (it then fits the demos' average).
+* "gripper" (the delta-control rows of the paper's Appendix G): relative to the current gripper
+  pose, in its frame,
+
+      (p, R, g) -> (R_x^T (p - p_x), R_x^T R, g),     inverse (p', R', g) -> (p_x + R_x p', R_x R', g).
 """
 
 from __future__ import annotations
@@ -46,7 +56,7 @@ from isp.policies.base import Policy
 from isp.policies.config import PolicyConfig
 
 SAMPLERS = ("ddim", "ddpm")
-ACTION_FRAMES = ("world", "gripper")
+ACTION_FRAMES = ("world", "eef_offset", "gripper")
 BETA_SCHEDULES = ("squaredcos_cap_v2", "linear", "scaled_linear")
 
 
@@ -64,8 +74,9 @@ class DiffusionConfig(PolicyConfig):
         down_dims: channels per level of the temporal U-Net (Diffusion Policy: 256/512/1024).
         kernel_size, n_groups, step_embed_dim: its convolution kernel, GroupNorm groups and
             diffusion-step embedding size.
-        action_frame: "world" (the network predicts absolute actions) or "gripper" (relative to
-            the current gripper pose; see the module docstring).
+        action_frame: "world" (the network predicts absolute actions), "eef_offset" (the chunk
+            minus the current pose, world axes) or "gripper" (relative to the current gripper
+            pose, in its frame); see the module docstring.
     """
 
     num_train_timesteps: int = 100
@@ -193,18 +204,32 @@ class DiffusionPolicyBase(Policy):
         """Normalised obs -> position p_x (B, 1, 3) and orientation R_x (B, 1, 3, 3) of the current step."""
         return obs["eef_pos"][:, -1:], quat_to_matrix(obs["eef_quat"][:, -1:])
 
+    @classmethod
+    def current_pose_action(cls, obs: dict[str, torch.Tensor]) -> torch.Tensor:
+        """Normalised obs -> the current pose as a 10-D action row (B, 1, 10): [p_x, R_x e0, R_x e1, 0]."""
+        p_x, R_x = cls.current_pose(obs)
+        return torch.cat([p_x, matrix_to_rot6d(R_x), torch.zeros_like(p_x[..., :1])], -1)
+
     def action_to_model(self, obs: dict[str, torch.Tensor], action: torch.Tensor) -> torch.Tensor:
         """Normalised obs and world-frame chunk (B, horizon, 10) -> the chunk in ``action_frame``:
-        (p, R, g) -> (R_x^T (p - p_x), R_x^T R, g) for "gripper", unchanged for "world"."""
-        if self.config.action_frame == "world":
+        unchanged for "world", minus the current pose for "eef_offset",
+        (p, R, g) -> (R_x^T (p - p_x), R_x^T R, g) for "gripper"."""
+        frame = self.config.action_frame
+        if frame == "world":
             return action
+        if frame == "eef_offset":
+            return action - self.current_pose_action(obs)
         p_x, R_x = self.current_pose(obs)
         return rotate_action(_translate(action, -p_x), R_x.transpose(-1, -2))
 
     def action_from_model(self, obs: dict[str, torch.Tensor], action: torch.Tensor) -> torch.Tensor:
-        """Inverse of :meth:`action_to_model`: (p', R', g) -> (p_x + R_x p', R_x R', g)."""
-        if self.config.action_frame == "world":
+        """Inverse of :meth:`action_to_model`: plus the current pose for "eef_offset",
+        (p', R', g) -> (p_x + R_x p', R_x R', g) for "gripper"."""
+        frame = self.config.action_frame
+        if frame == "world":
             return action
+        if frame == "eef_offset":
+            return action + self.current_pose_action(obs)
         p_x, R_x = self.current_pose(obs)
         return _translate(rotate_action(action, R_x), p_x)
 

@@ -136,8 +136,9 @@ class IspConfig(DiffusionConfig):
         resnet_width: first-stage channels of that ResNet-18 (64 = the standard one).
         equivariant_unet: False = a standard ConditionalUnet1D on the raw 10-D action.
         rotation_correction: False = camera-frame sphere signal and gripper-frame proprioception.
-        action_frame: "world" (absolute actions) or "gripper" (the chunk relative to the current
-            gripper pose); rotation_correction=False needs "gripper".
+        action_frame: "world" (absolute actions), "eef_offset" (the chunk minus the current pose,
+            world axes: H-equivariant too) or "gripper" (the chunk relative to the current gripper
+            pose); rotation_correction=False needs "gripper".
 
     The paper's rows, as ``isp train --policy NAME ... KEY=VALUE`` overrides (or ``make_policy(NAME,
     preset, **overrides)``), or as ``--preset`` one of :data:`ABLATIONS`' names at the paper's sizes
@@ -194,7 +195,7 @@ class IspConfig(DiffusionConfig):
     @property
     def is_equivariant(self) -> bool:
         """Whether the denoiser is H-equivariant in the world frame (no ablation that breaks it)."""
-        return self.equivariant_unet and self.rotation_correction and self.action_frame == "world"
+        return self.equivariant_unet and self.rotation_correction and self.action_frame in ("world", "eef_offset")
 
 
 @dataclasses.dataclass
