@@ -116,6 +116,21 @@ def test_configs_and_presets():
         isp.make_policy("isp_so3", "tiny", activation="tanh")
 
 
+@pytest.mark.parametrize("name", ["isp_so3", "isp_so2"])
+def test_local_frame_skip_keeps_exact_equivariance_and_passes_the_action_through(name):
+    policy = make(name, local_frame_skip=True).double().eval()
+    generator = torch.Generator().manual_seed(8)
+    errors = relative_errors(policy, policy.symmetry_group(), generator)
+    assert errors.max() <= 1e-8, errors.max()
+    # the lift is linear and exact: mean_s s (s^T v) = v for every vector of the noisy action
+    vectors = torch.randn(2, 5, 3, 3, generator=generator, dtype=torch.float64)
+    lifted = policy.local_frame_lift(torch.zeros(2, 5, 1, dtype=torch.float64), vectors)[..., 1:]
+    back = torch.einsum("sij,...svj->...vi", policy.decoder.S, lifted.unflatten(-1, (3, 3))) / policy.n_elements
+    assert torch.allclose(back, vectors, atol=1e-12)
+    with pytest.raises(ConfigError, match="local_frame_skip"):
+        make(name, local_frame_skip=True, equivariant_unet=False)
+
+
 def test_sampling_offsets_enlarge_S_and_keep_equivariance():
     policy = make("isp_so2", sampling_offsets=2).double().eval()
     assert policy.n_elements == 16

@@ -20,6 +20,16 @@ paper). The activation grid is a union of H-orbits, so for g in H the whole deno
 deviation from the published description: an SO(3) activation follows the image branch's last
 SO(3) conv (64 -> 128), so the fusing conv does not compose two linear maps.
 
+``local_frame_skip=True`` (an addition to the paper, used by the CPU presets) concatenates the
+regular-representation lift of the raw inputs, ``s^T v`` for each vector v and the scalars as
+they are (the lift EquiDiff uses, :func:`~isp.nn.group_sampling.vectors_to_frames`), to the
+per-element U-Net input (noisy action, 10 per step) and condition (proprioception, 11 per
+observation step). For h in H the lift at s equals the original lift at h^-1 s, the same
+permutation as the sampled signals, so H-equivariance stays exact. It gives the denoiser a linear
+path from its noisy input to its output (``mean_s s (s^T v) = v``): a small network otherwise
+spends its first thousands of steps learning to pass the gripper value through the SO(3)
+activation (measured: none of it after 1,500 steps at the tiny size).
+
 The observation is encoded once per ``predict_action`` (``encode_obs`` returns the sampled
 condition), whatever the number of denoising steps.
 
@@ -68,7 +78,7 @@ from isp.geometry.groups import (
 )
 from isp.geometry.harmonics import so3_dim
 from isp.geometry.rotations import quat_to_matrix
-from isp.nn.group_sampling import FrameDecoder, GroupSampler, IrrepsToSO3
+from isp.nn.group_sampling import FrameDecoder, GroupSampler, IrrepsToSO3, vectors_to_frames
 from isp.nn.image_encoder import C8ImageEncoder
 from isp.nn.resnet import ResNet18Backbone
 from isp.nn.sphere import (
@@ -99,6 +109,8 @@ _TINY: dict[str, Any] = {
 }
 
 IMAGE_ENCODERS = ("c8", "resnet")
+#: per element and observation step, the proprioception's local-frame lift: 2 gripper values, 3 vectors
+PROPRIO_LIFT_DIM = 2 + 3 * 3
 # the paper's ablation rows as overrides (Table 3 on isp_so3, Appendix G on isp_so2); also presets
 ABLATIONS: dict[str, dict[str, Any]] = {
     "no_sphere": {"sphere": False},
@@ -129,6 +141,11 @@ class IspConfig(DiffusionConfig):
         activation_grid_points: size of the SO(3) activation grid (rounded up to whole H-orbits).
         down_dims, kernel_size, n_groups, step_embed_dim: the ConditionalUnet1D (DiffusionConfig's
             defaults, 256/512/1024, as the paper).
+
+    local_frame_skip: also hand the U-Net the noisy action in the local frame of every element
+        (``[g, s^T p, s^T r0, s^T r1]``, 10 per step) and the condition the proprioception
+        (``[q, s^T p_x, s^T R_x e0, s^T R_x e1]``, 11 per observation step): an exact, linear path
+        for what the denoiser must pass through (off in the paper; see the module docstring).
 
     Ablation switches (module docstring; defaults = the full method):
         sphere: False = flat invariant image features instead of projection + spherical convs.
@@ -171,6 +188,7 @@ class IspConfig(DiffusionConfig):
     resnet_width: int = 64
     equivariant_unet: bool = True
     rotation_correction: bool = True
+    local_frame_skip: bool = False
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -188,6 +206,8 @@ class IspConfig(DiffusionConfig):
             raise ConfigError(f"horizon {self.horizon} must be divisible by 2^(len(down_dims) - 1) = {2 ** (len(self.down_dims) - 1)}")
         if self.image_encoder not in IMAGE_ENCODERS:
             raise ConfigError(f"config key 'image_encoder': {self.image_encoder!r} is not one of {', '.join(IMAGE_ENCODERS)}")
+        if self.local_frame_skip and not self.equivariant_unet:
+            raise ConfigError("config key 'local_frame_skip': it feeds the group-shared U-Net; set equivariant_unet=true")
         if not self.rotation_correction and self.action_frame != "gripper":
             raise ConfigError("config key 'rotation_correction': false encodes the observation in the gripper frame, "
                               "so the actions must be too (set action_frame=gripper)")
@@ -324,8 +344,9 @@ class IspPolicy(DiffusionPolicyBase):
             self.action_conv = SO3Conv(c.action_embed_channels, c.action_channels, L)
             self.sampler = GroupSampler(S, L)
             # group-shared temporal U-Net, head and equivariant decoder
-            self.unet = self.build_unet(c.action_channels, c.obs_channels * c.n_obs_steps)
-            self.head = nn.Linear(c.action_channels, 1 + 3 * 3)
+            skip_action, skip_proprio = (ACTION_DIM, PROPRIO_LIFT_DIM) if c.local_frame_skip else (0, 0)
+            self.unet = self.build_unet(c.action_channels + skip_action, (c.obs_channels + skip_proprio) * c.n_obs_steps)
+            self.head = nn.Linear(c.action_channels + skip_action, 1 + 3 * 3)
             self.decoder = FrameDecoder(S, 1, 3)
         else:
             # per observation step: flattened Fourier coefficients -> obs_channels
@@ -356,8 +377,16 @@ class IspPolicy(DiffusionPolicyBase):
         z = self.fuse(torch.cat([x, q], -2))  # (N, obs_channels, so3_dim)
         if not self.config.equivariant_unet:
             return self.flat_condition(z.flatten(1)).unflatten(0, (B, T)).flatten(1)  # (B, T obs_channels)
-        values = self.sampler(z).unflatten(0, (B, T))  # (B, T, |S|, C)
-        return values.permute(0, 2, 1, 3).flatten(2)
+        values = self.sampler(z)  # (N, |S|, C)
+        if self.config.local_frame_skip:
+            values = torch.cat([values, self.local_frame_lift(obs["gripper_qpos"].flatten(0, 1), vectors)], -1)
+        return values.unflatten(0, (B, T)).permute(0, 2, 1, 3).flatten(2)  # (B, |S|, T C)
+
+    def local_frame_lift(self, scalars: torch.Tensor, vectors: torch.Tensor) -> torch.Tensor:
+        """scalars (..., a), vectors (..., b, 3) -> (..., |S|, a + 3 b): the scalars and ``s^T v`` per element s."""
+        S = self.decoder.S
+        local = vectors_to_frames(vectors, S).transpose(-2, -3).flatten(-2)  # (..., |S|, 3 b)
+        return torch.cat([scalars[..., None, :].expand(*local.shape[:-1], scalars.shape[-1]), local], -1)
 
     def encode_images(self, images: torch.Tensor, rotations: torch.Tensor) -> torch.Tensor:
         """(N, 3, S, S) and hand orientations (N, 3, 3) -> image signal (N, c3, so3_dim): the spherical
@@ -380,7 +409,10 @@ class IspPolicy(DiffusionPolicyBase):
         n = self.n_elements
         vectors = noisy_action[..., :9].unflatten(-1, (3, 3))  # position, column 0, column 1
         e = self.action_conv(self.action_embedding(noisy_action[..., 9:], vectors))  # (B, L, C, so3_dim)
-        e = self.sampler(e).permute(0, 2, 1, 3).flatten(0, 1)  # (B |S|, L, C)
+        e = self.sampler(e)  # (B, L, |S|, C)
+        if self.config.local_frame_skip:
+            e = torch.cat([e, self.local_frame_lift(noisy_action[..., 9:], vectors)], -1)
+        e = e.permute(0, 2, 1, 3).flatten(0, 1)  # (B |S|, L, C)
         timestep = torch.as_tensor(timestep, device=noisy_action.device)
         if timestep.ndim == 0:
             timestep = timestep.expand(B)
