@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import json
 import random
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -106,6 +108,17 @@ def set_rng_state(state: dict[str, Any]) -> None:
         cuda_states = state["cuda"]
         if len(cuda_states) == torch.cuda.device_count():
             torch.cuda.set_rng_state_all([s.to(torch.uint8) for s in cuda_states])
+
+
+@contextmanager
+def preserved_rng() -> Iterator[None]:
+    """Run the block, then put the global RNG states back: what it draws leaves the caller's random
+    stream where it was."""
+    saved = rng_state()
+    try:
+        yield
+    finally:
+        set_rng_state(saved)
 
 
 # ----- files ---------------------------------------------------------------------------------
