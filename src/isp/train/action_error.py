@@ -16,12 +16,17 @@ a seeded generator, so the figures of one checkpoint are reproducible.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
 
 from isp.geometry.actions import split_action
 from isp.geometry.rotations import geodesic_angle
+from isp.policies.base import Policy
+
+if TYPE_CHECKING:
+    from isp.data import SequenceDataset
 
 #: the keys a record gets, prefixed by the split name ("val/", "train_windows/")
 ERROR_KEYS = ("pos_err_mm", "rot_err_deg", "gripper_acc")
@@ -48,12 +53,16 @@ def fixed_windows(n_samples: int, count: int) -> np.ndarray:
 
 
 @torch.no_grad()
-def action_error(policy, dataset, indices: np.ndarray, seed: int = 0, batch_size: int = 64) -> ActionError | None:
+def action_error(policy: Policy, dataset: SequenceDataset, indices: np.ndarray, seed: int = 0, batch_size: int = 64) -> ActionError | None:
     """:class:`ActionError` of ``policy`` (in eval mode: central crops) on ``dataset``'s windows ``indices``.
 
-    ``dataset`` is a :class:`isp.data.dataset.SequenceDataset`; its items must be unaugmented
-    (``train=False``). Returns None when there is no window to compare.
+    ``dataset`` is an unaugmented :class:`isp.data.dataset.SequenceDataset` (``train=False``;
+    ValueError otherwise). Each batch of windows is predicted from a reset policy, so a policy
+    with per-episode state (ACT's temporal ensembling) sees every window as an episode start.
+    Returns None when there is no window to compare.
     """
+    if dataset.train:
+        raise ValueError("action_error: the dataset augments its windows (train=True); compare on an unaugmented view")
     indices = np.asarray(indices, np.int64)
     if len(indices) == 0:
         return None
@@ -68,6 +77,7 @@ def action_error(policy, dataset, indices: np.ndarray, seed: int = 0, batch_size
         for first in range(0, len(indices), batch_size):
             batch = dataset.__getitems__(indices[first : first + batch_size].tolist()).batched
             obs = {key: value.to(device) for key, value in batch["obs"].items()}
+            policy.reset()
             predicted = policy.predict_action(obs, generator=generator).double().cpu()
             target = batch["action"][:, start : start + k].double()
             real = ~batch["action_is_pad"][:, start : start + k]
@@ -77,6 +87,7 @@ def action_error(policy, dataset, indices: np.ndarray, seed: int = 0, batch_size
             rot.append(torch.as_tensor(geodesic_angle(r_hat, r))[real])
             grip.append((torch.sign(g_hat[..., 0]) == torch.sign(g[..., 0]))[real].double())
     finally:
+        policy.reset()
         policy.train(was_training)
     pos_t, rot_t, grip_t = torch.cat(pos), torch.cat(rot), torch.cat(grip)
     return ActionError(
