@@ -1,7 +1,9 @@
-"""The open-loop action error (isp.train.action_error) against stand-in policies with known errors."""
+"""The open-loop action error (isp.train.action_error) against stand-in policies with known errors,
+and as a training metric: its records, plot and report section, and its period."""
 
 from __future__ import annotations
 
+import json
 import math
 import types
 
@@ -12,6 +14,7 @@ import trainhelpers  # noqa: F401  (registers tiny_diffusion)
 from torch import nn
 from trainhelpers import make_dataset
 
+from isp.cli import main
 from isp.data import SequenceDataset, build_datasets
 from isp.geometry.actions import join_action, split_action
 from isp.geometry.rotations import rotation_about_z
@@ -112,3 +115,42 @@ def test_refuses_augmented_windows_and_returns_none_without_windows(datasets):
     with pytest.raises(ValueError, match="augments its windows"):
         action_error(Replay(val), train, np.arange(4))
     assert action_error(Replay(val), val, np.arange(0)) is None
+
+
+def _records(run_dir, kind):
+    return [r for r in map(json.loads, (run_dir / "metrics.jsonl").read_text().splitlines()) if r["kind"] == kind]
+
+
+def test_training_logs_plots_and_reports_the_action_error(tmp_path):
+    data = make_dataset(tmp_path / "demos.hdf5", n_demos=5, length=(14, 16))
+
+    def train(run_dir, every: int) -> int:
+        return main(["train", "--policy", "tiny_diffusion", "--preset", "tiny", "--dataset", str(data), "--device", "cpu",
+                     "--out", str(run_dir), "train.rollout_every=0", "train.epochs=3", "train.batch_size=8", "train.num_workers=0",
+                     "train.progress=false", "data.val_fraction=0.2", "train.action_error_windows=8", f"train.action_error_every={every}"])
+
+    run_dir = tmp_path / "run"
+    assert train(run_dir, every=2) == 0
+
+    errors = _records(run_dir, "action_error")
+    assert [r["epoch"] for r in errors] == [1, 2]  # every 2 epochs, and at the end
+    prefixes = ("val", "train_windows")
+    for record in errors:
+        values = [record[f"{p}/{k}"] for p in prefixes for k in ("pos_err_mm", "rot_err_deg", "gripper_acc")]
+        assert all(math.isfinite(v) for v in values)
+        assert 0.0 <= record["val/gripper_acc"] <= 1.0
+        assert record["windows"]["train_windows"] == 8 and 1 <= record["windows"]["val"] <= 8
+    assert (run_dir / "plots/action_error.png").stat().st_size > 0
+    report = (run_dir / "report.md").read_text()
+    assert "## Open-loop action error" in report and "![action error](plots/action_error.png)" in report
+    assert f"| validation windows ({errors[-1]['windows']['val']}) | {errors[-1]['val/pos_err_mm']:.1f} mm |" in report
+
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    events = EventAccumulator(str(run_dir / "tensorboard"))
+    events.Reload()
+    assert {"val/pos_err_mm", "train_windows/rot_err_deg", "val/gripper_acc"} <= set(events.Tags()["scalars"])
+
+    never = tmp_path / "never"
+    assert train(never, every=0) == 0
+    assert _records(never, "action_error") == [] and not (never / "plots/action_error.png").exists()

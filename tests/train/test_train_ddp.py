@@ -40,6 +40,8 @@ def test_two_gloo_processes_end_with_identical_weights(tmp_path):
     epochs = [r for r in records if r["kind"] == "epoch"]
     state = json.loads((run_dir / "checkpoints/latest/training_state.json").read_text())["state"]
     assert len(epochs) == 2 and state["world_size"] == 2 and len(state["rng"]) == 2
+    # rank 0 alone measures the action error (without rollouts: with every validation) while rank 1 waits
+    assert [r["epoch"] for r in records if r["kind"] == "action_error"] == [0, 1]
     windows = int(done.stdout.split(" training windows")[0].rsplit(" ", 1)[1])
     assert state["step"] == 2 * -(-windows // 8)
     saved = safetensors.torch.load_file(str(run_dir / "checkpoints/latest/training_state.safetensors"))

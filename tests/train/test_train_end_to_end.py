@@ -33,9 +33,12 @@ def test_train_checkpoint_load_predict_eval(tmp_path, capsys):
     records = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
     evals = [r for r in records if r["kind"] == "eval"]
     assert len(evals) == 1 and evals[0]["episodes"] == 1 and evals[0]["eval/mean_length"] == 8
+    errors = [r for r in records if r["kind"] == "action_error"]  # with the evaluation
+    assert len(errors) == 1 and errors[0]["step"] == evals[0]["step"] and 0.0 <= errors[0]["val/gripper_acc"] <= 1.0
     assert (run_dir / evals[0]["videos"][0]).stat().st_size > 0
     report = (run_dir / "report.md").read_text()
     assert "## Evaluations" in report and (run_dir / "plots/loss.png").is_file() and (run_dir / "plots/success.png").is_file()
+    assert (run_dir / "plots/action_error.png").is_file()
     best = [p.name for p in (run_dir / "checkpoints").iterdir() if p.name.startswith("best-")]
     assert len(best) == 1
 

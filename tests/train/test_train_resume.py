@@ -1,4 +1,4 @@
-"""A run killed with SIGKILL and resumed ends with the same weights as an uninterrupted run."""
+"""A run killed with SIGKILL and resumed ends with the same weights, and logs the same figures, as an uninterrupted run."""
 
 from __future__ import annotations
 
@@ -17,6 +17,7 @@ ARGS = [
     "train.rollout_every=0", f"train.epochs={EPOCHS}", "train.batch_size=8", "train.num_workers=0",
     "data.val_fraction=0.2", "train.checkpoint_every=1", "train.progress=false", "train.lr=3e-3",
     "train.lr_warmup_steps=5", "train.log_every=3", "data.rotation_augmentation=true", "data.color_jitter=true",
+    "train.action_error_every=1", "train.action_error_windows=8",
 ]
 
 
@@ -25,6 +26,12 @@ def _latest_epoch(run_dir) -> int:
         return json.loads((run_dir / "checkpoints/latest/config.json").read_text())["metadata"]["epoch"]
     except (FileNotFoundError, json.JSONDecodeError, KeyError):
         return -1
+
+
+def _records(run_dir, kind: str) -> list[dict]:
+    """The ``kind`` records of metrics.jsonl without their wall times."""
+    records = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
+    return [{k: v for k, v in r.items() if k != "time"} for r in records if r["kind"] == kind]
 
 
 def _final_state(run_dir) -> dict[str, torch.Tensor]:
@@ -67,11 +74,13 @@ def test_kill_and_resume_matches_uninterrupted_run(tmp_path):
     assert any(k.startswith("optimizer.state") for k in a) and "ema/normalizer_scale" in a
 
     def epoch_losses(run_dir):
-        records = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
-        return [(r["epoch"], r["step"], r["train/loss"], r["val/loss"]) for r in records if r["kind"] == "epoch"]
+        return [(r["epoch"], r["step"], r["train/loss"], r["val/loss"]) for r in _records(run_dir, "epoch")]
 
     assert epoch_losses(straight) == epoch_losses(killed)
     assert len(epoch_losses(killed)) == EPOCHS
+    # the action error runs under saved-and-restored RNG states with a seeded generator: same figures
+    assert _records(straight, "action_error") == _records(killed, "action_error")
+    assert len(_records(killed, "action_error")) == EPOCHS
 
     again = run_cli("train", "--resume", str(killed))
     assert again.returncode == 2 and "has finished" in again.stderr
@@ -93,6 +102,7 @@ def test_time_limited_session_resumes_inside_the_epoch(tmp_path):
     state = json.loads((stopped / "checkpoints/latest/training_state.json").read_text())["state"]
     assert state["step"] == 1 and state["epoch"] == 0 and not state["finished"]
     assert "stopped at its time limit" in (stopped / "report.md").read_text()
+    assert [r["step"] for r in _records(stopped, "action_error")] == [1]  # measured where the session stopped
 
     resumed = run_cli("train", "--resume", str(stopped), "train.time_limit_min=600")
     assert resumed.returncode == 0, resumed.stderr[-2000:]
@@ -100,3 +110,4 @@ def test_time_limited_session_resumes_inside_the_epoch(tmp_path):
     mismatched = [k for k in a if not torch.equal(a[k], b[k])]
     assert set(a) == set(b) and not mismatched, f"{len(mismatched)} tensors differ, e.g. {mismatched[:5]}"
     assert json.loads((stopped / "checkpoints/latest/training_state.json").read_text())["state"]["finished"]
+    assert _records(straight, "action_error") == _records(stopped, "action_error")

@@ -18,6 +18,7 @@ from isp.train.config import (
     RunConfig,
     TrainConfig,
     build_run_config,
+    resolve_action_error_every,
     resolve_epochs,
     resolve_rollout_every,
     split_overrides,
@@ -58,9 +59,23 @@ def test_run_config_defaults_follow_the_paper_and_round_trip(tmp_path):
 
 def test_train_config_rejects_bad_values():
     for kwargs, fragment in [({"batch_size": 0}, "batch_size"), ({"lr": -1.0}, "lr"), ({"device": "tpu"}, "device"),
-                             ({"epochs": 0}, "epochs")]:
+                             ({"epochs": 0}, "epochs"), ({"action_error_every": -1}, "action_error_every must be >= 0 or None"),
+                             ({"action_error_windows": 0}, "action_error_windows must be >= 1")]:
         with pytest.raises(ConfigError, match=fragment):
             TrainConfig(**kwargs)
+
+
+def test_action_error_period_follows_the_rollouts_then_the_validation(tmp_path):
+    config = build_run_config("tiny_diffusion", tmp_path / "d.hdf5", overrides={"action_error_every": "none", "train.val_every": "3"})
+    t = config.train
+    assert (t.action_error_every, t.action_error_windows) == (None, 64)
+    assert resolve_action_error_every(t, rollout_every=5) == 5  # at every evaluation
+    assert resolve_action_error_every(t, rollout_every=0) == 3  # no rollouts: with the validation loss
+    assert resolve_action_error_every(TrainConfig(val_every=0), rollout_every=0) == 0
+    assert resolve_action_error_every(TrainConfig(action_error_every=2), rollout_every=5) == 2
+    assert resolve_action_error_every(TrainConfig(action_error_every=0), rollout_every=5) == 0
+    with pytest.raises(ConfigError, match="train.action_error_windows"):
+        build_run_config("tiny_diffusion", tmp_path / "d.hdf5", overrides={"train.action_error_windows": "0"})
 
 
 def test_training_state_round_trip_without_pickle(tmp_path):

@@ -72,6 +72,11 @@ class TrainConfig:
         eval_workers: simulator worker processes of an evaluation.
         eval_videos: episodes recorded as video per evaluation.
         eval_horizon: steps per evaluation episode; None = the task's horizon (MimicGen's).
+        action_error_every: open-loop action error of the EMA policy (:mod:`isp.train.action_error`:
+            position mm, rotation degrees, gripper sign accuracy on fixed validation and training
+            windows) every this many epochs and at the end; None = the rollout period when the run
+            has rollouts, ``val_every`` when it has none; 0 = never.
+        action_error_windows: windows of each split (validation, training) the action error compares.
         checkpoint_every: write ``checkpoints/latest`` every this many epochs (and at the end).
         top_k: keep the k checkpoints with the highest success rate (``checkpoints/best-*``).
         log_every: optimiser steps between two training-loss entries in the logs.
@@ -103,6 +108,8 @@ class TrainConfig:
     eval_workers: int = 1
     eval_videos: int = 1
     eval_horizon: int | None = None
+    action_error_every: int | None = None
+    action_error_windows: int = 64
     checkpoint_every: int = 10
     top_k: int = 3
     log_every: int = 10
@@ -111,7 +118,7 @@ class TrainConfig:
     progress: bool = True
 
     def __post_init__(self) -> None:
-        positive = ("batch_size", "checkpoint_every", "log_every", "eval_workers")
+        positive = ("batch_size", "checkpoint_every", "log_every", "eval_workers", "action_error_windows")
         for name in positive:
             if getattr(self, name) < 1:
                 raise ConfigError(f"train.{name} must be >= 1, got {getattr(self, name)}")
@@ -121,10 +128,10 @@ class TrainConfig:
                 raise ConfigError(f"train.{name} must be >= 0, got {getattr(self, name)}")
         if self.eval_horizon is not None and self.eval_horizon < 1:
             raise ConfigError(f"train.eval_horizon must be >= 1 or None, got {self.eval_horizon}")
-        for name in ("epochs", "max_steps", "rollout_every"):
-            value = getattr(self, name)
-            if value is not None and value < (0 if name == "rollout_every" else 1):
-                raise ConfigError(f"train.{name} must be >= {0 if name == 'rollout_every' else 1} or None, got {value}")
+        for name in ("epochs", "max_steps", "rollout_every", "action_error_every"):
+            value, least = getattr(self, name), 1 if name in ("epochs", "max_steps") else 0
+            if value is not None and value < least:
+                raise ConfigError(f"train.{name} must be >= {least} or None, got {value}")
         if not self.lr > 0:
             raise ConfigError(f"train.lr must be positive, got {self.lr}")
         if not (self.device in ("auto", "cpu", "cuda") or self.device.startswith("cuda:")):
@@ -265,3 +272,11 @@ def resolve_epochs(train: TrainConfig, n_demos: int) -> int:
 def resolve_rollout_every(train: TrainConfig, n_demos: int) -> int:
     """The paper's 1000 / n_demos epochs unless ``train.rollout_every`` is set (0 = never)."""
     return train.rollout_every if train.rollout_every is not None else max(1, round(1000 / max(1, n_demos)))
+
+
+def resolve_action_error_every(train: TrainConfig, rollout_every: int) -> int:
+    """``train.action_error_every``, or when None the run's rollout period ``rollout_every`` (0: the
+    run has no rollouts) and without rollouts ``train.val_every`` (0 = never)."""
+    if train.action_error_every is not None:
+        return train.action_error_every
+    return rollout_every or train.val_every

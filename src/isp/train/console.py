@@ -1,7 +1,8 @@
 """The trainer's terminal output on rank 0: set-up messages and the progress bar of the steps.
 
 While the bar is open, messages are written above it; its last line shows the latest training
-figures (loss, learning rate, samples per second, epoch).
+figures (loss, learning rate, samples per second, epoch) followed by the pinned ones (the latest
+action error).
 """
 
 from __future__ import annotations
@@ -18,6 +19,8 @@ class Console:
         self._echo = echo
         self.enabled = enabled
         self._bar: Any = None
+        self._figures: dict[str, Any] = {}
+        self._pinned: dict[str, Any] = {}
 
     def say(self, message: str) -> None:
         if not self.enabled:
@@ -43,7 +46,13 @@ class Console:
 
     def show(self, **values: Any) -> None:
         """The bar's training figures (drawn at its next refresh)."""
-        self._bar.set_postfix(refresh=False, **values)
+        self._figures = values
+        self._bar.set_postfix({**self._figures, **self._pinned}, refresh=False)
+
+    def pin(self, **values: Any) -> None:
+        """Figures that stay on the bar, after the training ones, until pinned again (drawn now)."""
+        self._pinned = values
+        self._bar.set_postfix({**self._figures, **self._pinned})
 
     def close_bar(self) -> None:
         if self._bar is not None:

@@ -1,9 +1,11 @@
 """Run logs: ``metrics.jsonl`` (one JSON object per line), TensorBoard, optionally W&B.
 
-Every record has ``kind`` ("train", "epoch", "eval"), ``step`` (optimiser steps done), ``epoch``
-and ``time`` (seconds since the run started, summed over resumptions) plus its values
-(``train/loss``, ``lr``, ``val/loss``, ``eval/success_rate``, ...). On resume the records past the
-checkpoint's step are dropped, so the log matches the weights.
+Every record has ``kind`` ("train", "epoch", "eval", "action_error"), ``step`` (optimiser steps
+done), ``epoch`` and ``time`` (seconds since the run started, summed over resumptions) plus its
+values (``train/loss``, ``lr``, ``val/loss``, ``eval/success_rate``, ...). An "action_error"
+record holds ``val/pos_err_mm``, ``val/rot_err_deg``, ``val/gripper_acc``, the same three under
+``train_windows/`` and ``windows`` (how many windows of each set were compared). On resume the
+records past the checkpoint's step are dropped, so the log matches the weights.
 """
 
 from __future__ import annotations

@@ -1,9 +1,12 @@
-"""What the trainer measures between epochs: the validation loss and simulator rollouts.
+"""What the trainer measures between epochs: the validation loss, the open-loop action error and
+simulator rollouts.
 
-Both run under saved-and-restored global RNG states (:func:`isp.train.state.preserved_rng`), so
+All run under saved-and-restored global RNG states (:func:`isp.train.state.preserved_rng`), so
 they never change the training's random stream: a run with them and a run without end with the
-same weights. The validation loss is averaged over all processes; rollouts run on rank 0 while
-the others wait.
+same weights. The validation loss is averaged over all processes; the action error and the
+rollouts run on rank 0 while the others wait. The action error samples with a generator seeded
+by ``train.seed`` on fixed windows, so equal weights give equal figures (a resumed run logs what
+the uninterrupted one logged).
 """
 
 from __future__ import annotations
@@ -12,18 +15,26 @@ import os
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
+import numpy as np
 import torch
 from torch.utils.data import DataLoader
 
 from isp.errors import ConfigError
 from isp.train import distributed as dist_utils
-from isp.train.config import RunConfig, TrainConfig, resolve_rollout_every
+from isp.train.action_error import action_error, fixed_windows
+from isp.train.config import RunConfig, TrainConfig, resolve_action_error_every, resolve_rollout_every
 from isp.train.learner import Learner, seed_everything
 from isp.train.rundir import CHECKPOINTS
-from isp.train.run_data import dataset_env_name, to_device
+from isp.train.run_data import RunData, dataset_env_name, make_val_loader, to_device
 from isp.train.state import preserved_rng
+
+if TYPE_CHECKING:
+    from isp.data import SequenceDataset
+
+#: the record prefixes of the action error's window sets
+VAL_WINDOWS, TRAIN_WINDOWS = "val", "train_windows"
 
 #: where the EMA weights are written for rollouts in several worker processes
 EVAL_SNAPSHOT = ".eval-policy"
@@ -85,16 +96,18 @@ def _rollout_task(train: TrainConfig, env_name: str | None, say: Callable[[str],
 
 
 class PeriodicEval:
-    """Measures ``learner``'s policies: the raw weights' validation loss on ``val_loader`` (this
-    process's share; None: no validation) and rollouts of the deploy policy (``rollouts``)."""
+    """Measures ``learner``'s policies on ``data``: the raw weights' validation loss (each process
+    its share of the validation windows, in batches of ``batch``), and the deploy policy's action
+    error (every ``action_error_every`` epochs) and ``rollouts``."""
 
     def __init__(
         self,
         config: RunConfig,
         run_dir: Path,
         learner: Learner,
+        data: RunData,
         rollouts: Rollouts,
-        val_loader: DataLoader | None,
+        batch: int,
         ctx: dist_utils.DistContext,
         device: torch.device,
         say: Callable[[str], None],
@@ -103,10 +116,17 @@ class PeriodicEval:
         self.run_dir = run_dir
         self.learner = learner
         self.rollouts = rollouts
-        self.val_loader = val_loader
+        self.batch = batch
         self.ctx = ctx
         self.device = device
         self.say = say
+        self.val_loader: DataLoader | None = make_val_loader(data.val, batch, config.train, ctx)
+        self.action_error_every = resolve_action_error_every(config.train, rollouts.every)
+        self._error_windows: list[tuple[str, SequenceDataset, np.ndarray]] = []
+        if ctx.is_main and self.action_error_every:
+            n = config.train.action_error_windows
+            splits = ([(VAL_WINDOWS, data.val)] if data.n_val else []) + [(TRAIN_WINDOWS, data.unaugmented_train())]
+            self._error_windows = [(prefix, dataset, fixed_windows(len(dataset), n)) for prefix, dataset in splits]
 
     @torch.no_grad()
     def validation_loss(self) -> float | None:
@@ -129,6 +149,23 @@ class PeriodicEval:
                 policy.train()
         total, count = dist_utils.all_reduce_sum([total, count], self.ctx, self.device)
         return total / count if count else None
+
+    def action_errors(self) -> dict[str, Any] | None:
+        """The deploy policy's open-loop action error on the fixed validation and training windows,
+        on rank 0: ``{"val/pos_err_mm", ..., "train_windows/gripper_acc", "windows": {prefix: count}}``
+        (no ``val/`` keys without validation windows); None on the others, which wait."""
+        record: dict[str, Any] | None = None
+        if self.ctx.is_main:
+            record, counts = {}, {}
+            with preserved_rng():
+                for prefix, dataset, indices in self._error_windows:
+                    error = action_error(self.learner.deploy_policy, dataset, indices, seed=self.config.train.seed, batch_size=self.batch)
+                    if error is not None:
+                        record.update(error.as_record(prefix))
+                        counts[prefix] = error.n_windows
+            record["windows"] = counts
+        dist_utils.barrier(self.ctx)
+        return record
 
     def run_rollouts(self, epoch_label: int, metadata: dict[str, Any]) -> dict[str, Any] | None:
         """Rollouts of the deploy policy after epoch ``epoch_label`` (1-based) on rank 0 (its

@@ -1,4 +1,5 @@
-"""``report.md`` of a run directory, with PNG plots of the losses and of the success rate.
+"""``report.md`` of a run directory, with PNG plots of the losses, the open-loop action error and
+the success rate.
 
 Rebuilt from ``config.json``, ``metrics.jsonl`` and ``checkpoints/`` alone, so it can be written
 at every evaluation, at the end, or afterwards (``isp.train.report.write_report(run_dir)``).
@@ -15,7 +16,10 @@ from isp.train.metrics import read_metrics
 
 REPORT_FILE = "report.md"
 LOSS_PLOT = "plots/loss.png"
+ACTION_ERROR_PLOT = "plots/action_error.png"
 SUCCESS_PLOT = "plots/success.png"
+#: the action error's window sets: record prefix, label, colour (the loss plot's colours)
+ERROR_SPLITS = (("val", "validation windows", "tab:orange"), ("train_windows", "training windows", "tab:blue"))
 
 
 def _plot_losses(records: list[dict[str, Any]], path: Path) -> bool:
@@ -47,6 +51,49 @@ def _plot_losses(records: list[dict[str, Any]], path: Path) -> bool:
     fig.savefig(path)
     plt.close(fig)
     return True
+
+
+def _plot_action_error(errors: list[dict[str, Any]], path: Path) -> None:
+    """Position error, rotation error and gripper accuracy against the step, one panel each."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    panels = (("pos_err_mm", "position error (mm)"), ("rot_err_deg", "rotation error (deg)"), ("gripper_acc", "gripper accuracy"))
+    fig, axes = plt.subplots(len(panels), 1, sharex=True, figsize=(6.4, 6.4), dpi=110)
+    for ax, (key, label) in zip(axes, panels):
+        for prefix, name, colour in ERROR_SPLITS:
+            points = [(r["step"], r[f"{prefix}/{key}"]) for r in errors if f"{prefix}/{key}" in r]
+            if points:
+                ax.plot(*zip(*points), color=colour, lw=1.6, marker="o", ms=3, label=name)
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+    axes[-1].set_ylim(-0.03, 1.03)
+    axes[-1].set_xlabel("optimiser step")
+    axes[0].legend()
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def _action_error_lines(last: dict[str, Any]) -> list[str]:
+    """The action-error section's table: the figures of each window set in the record ``last``."""
+    lines = [
+        "## Open-loop action error",
+        "",
+        (f"Sampled action chunks against the recorded ones on fixed windows (no augmentation), "
+         f"latest after epoch {last['epoch'] + 1} (step {last['step']}):"),
+        "",
+        "| windows | position error | rotation error | gripper accuracy |",
+        "|---|---|---|---|",
+    ]
+    for prefix, name, _ in ERROR_SPLITS:
+        if f"{prefix}/pos_err_mm" in last:
+            lines.append(f"| {name} ({last['windows'][prefix]}) | {last[f'{prefix}/pos_err_mm']:.1f} mm | {last[f'{prefix}/rot_err_deg']:.1f}° "
+                         f"| {100 * last[f'{prefix}/gripper_acc']:.1f}% |")
+    return [*lines, ""]
 
 
 def _plot_success(evals: list[dict[str, Any]], path: Path) -> bool:
@@ -81,6 +128,7 @@ def write_report(run_dir: str | Path, status: str = "running", extra: dict[str, 
     records = read_metrics(run_dir)
     epochs = [r for r in records if r["kind"] == "epoch"]
     evals = [r for r in records if r["kind"] == "eval"]
+    errors = [r for r in records if r["kind"] == "action_error"]
     train = config["train"]
     data = config["data"]
     lines = [f"# Training report: {config['policy']}" + (f" (preset {config['preset']})" if config.get("preset") else ""), ""]
@@ -108,6 +156,9 @@ def write_report(run_dir: str | Path, status: str = "running", extra: dict[str, 
         lines += [summary + ".", ""]
         if _plot_losses(records, run_dir / LOSS_PLOT):
             lines += [f"![losses]({LOSS_PLOT})", ""]
+    if errors:
+        _plot_action_error(errors, run_dir / ACTION_ERROR_PLOT)
+        lines += [*_action_error_lines(errors[-1]), f"![action error]({ACTION_ERROR_PLOT})", ""]
     lines += ["## Evaluations", ""]
     if evals:
         best = max(evals, key=lambda r: (r["eval/success_rate"], -r["epoch"]))

@@ -42,6 +42,12 @@ class RunData:
     def n_val(self) -> int:
         return len(self.val) if self.val is not None else 0
 
+    def unaugmented_train(self) -> SequenceDataset:
+        """The windows of the training episodes without augmentation (the same store, no copy)."""
+        from isp.data import SequenceDataset
+
+        return SequenceDataset(self.train.store, self.train.episodes, self.train.config, self.normalizer, train=False)
+
 
 def load_run_data(config: DataConfig, ctx: dist_utils.DistContext, say: Callable[[str], None]) -> RunData:
     """Decode the dataset of ``config`` (rank 0 first, so that a dataset cache is written once and

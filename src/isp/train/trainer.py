@@ -1,20 +1,20 @@
 """The training loop: set-up, the epochs of optimiser steps, and what follows each epoch.
 
 One epoch is one pass over the training windows in an order drawn from (seed, epoch) alone.
-At the end of an epoch come, in this order: validation loss (every ``val_every`` epochs), a
-simulator evaluation of the EMA policy (every ``rollout_every`` epochs), the ``latest``
-checkpoint (every ``checkpoint_every`` epochs and after every evaluation), the top-k copy, and
-the report. Checkpoints therefore sit on epoch boundaries, except the one written when a session
+At the end of an epoch come, in this order: validation loss (every ``val_every`` epochs), the
+open-loop action error of the EMA policy (every ``action_error_every`` epochs), a simulator
+evaluation of the EMA policy (every ``rollout_every`` epochs), the ``latest`` checkpoint (every
+``checkpoint_every`` epochs and after every evaluation), the top-k copy, and the report. Checkpoints therefore sit on epoch boundaries, except the one written when a session
 stops at ``train.time_limit_min`` (inside an epoch). A resumed run restores the weights, optimiser,
 scheduler, EMA, RNG states (torch, numpy, python; of every process) and counters of its checkpoint
 and continues exactly as the uninterrupted run would have (inside an epoch, by skipping the
 batches already trained).
 
 The pieces: :mod:`~isp.train.run_data` (datasets and loaders), :mod:`~isp.train.learner` (policy,
-EMA, optimiser, schedule), :mod:`~isp.train.periodic_eval` (validation loss and rollouts, under
-saved-and-restored RNG states), :mod:`~isp.train.checkpointing` (``checkpoints/latest`` and
-resuming), :mod:`~isp.train.console` (messages and progress bar), :mod:`~isp.train.metrics` and
-:mod:`~isp.train.report` (logs and ``report.md``).
+EMA, optimiser, schedule), :mod:`~isp.train.periodic_eval` (validation loss, action error and
+rollouts, under saved-and-restored RNG states), :mod:`~isp.train.checkpointing`
+(``checkpoints/latest`` and resuming), :mod:`~isp.train.console` (messages and progress bar),
+:mod:`~isp.train.metrics` and :mod:`~isp.train.report` (logs and ``report.md``).
 """
 
 from __future__ import annotations
@@ -41,14 +41,13 @@ from isp.train.config import RunConfig
 from isp.train.console import Console
 from isp.train.learner import LossModule, build_learner, plan_steps, seed_everything
 from isp.train.metrics import MetricsLogger
-from isp.train.periodic_eval import PeriodicEval, due, plan_rollouts
+from isp.train.periodic_eval import TRAIN_WINDOWS, VAL_WINDOWS, PeriodicEval, due, plan_rollouts
 from isp.train.report import format_duration, write_report
 from isp.train.run_data import (
     dataset_env_name,
     load_run_data,
     make_eval_loader,
     make_train_loader,
-    make_val_loader,
     to_device,
 )
 from isp.train.rundir import CHECKPOINTS, CONFIG_FILE, check_new_run_dir, start_run_dir
@@ -152,14 +151,13 @@ class Trainer:
         self.data = load_run_data(self.config.data, ctx, say)
         self.rollouts = plan_rollouts(tc, self.config.data.path, self.data.n_demos, say)
         self.train_loader = make_train_loader(self.data.train, per_rank, tc, ctx, self.device)
-        val_loader = make_val_loader(self.data.val, per_rank, tc, ctx)
         self.plan = plan_steps(tc, self.data.n_demos, len(self.train_loader))
         self.learner = build_learner(self.config, self.data, self.device, self.plan.total_steps)
         say(f"[train] policy {self.config.policy}: {self.learner.n_parameters:,} parameters on {self.device}")
         # nothing is written before the data, the task, the policy and the schedule have been checked
         if not self.resume:
             self._on_main(lambda: start_run_dir(self.run_dir, self.config))
-        self.periodic = PeriodicEval(self.config, self.run_dir, self.learner, self.rollouts, val_loader, ctx, self.device, say)
+        self.periodic = PeriodicEval(self.config, self.run_dir, self.learner, self.data, self.rollouts, per_rank, ctx, self.device, say)
         self.top_k = TopK(self.ckpt_root, tc.top_k)
         if self.resume:
             counters, self.top_k = restore_latest(self.run_dir, self.learner, self.config.policy, tc.top_k, tc.seed, ctx, self.device, say)
@@ -186,6 +184,7 @@ class Trainer:
             + f"(batch {tc.batch_size}, lr {tc.lr:g}, {tc.lr_scheduler} with {tc.lr_warmup_steps} warm-up steps); "
             + (f"evaluation on {self.rollouts.task!r} every {self.rollouts.every} epochs ({tc.n_eval_episodes} episodes)"
                if self.rollouts.every else "no rollouts")
+            + (f"; action error every {self.periodic.action_error_every} epochs" if self.periodic.action_error_every else "")
         )
         if self.step >= plan.total_steps:
             raise CheckpointError(f"{self.run_dir}: the run has already done its {plan.total_steps} steps")
@@ -277,7 +276,7 @@ class Trainer:
         return itertools.islice(self.train_loader, done, None) if done else self.train_loader
 
     def _end_of_epoch(self, epoch: int, final: bool, partial: bool) -> None:
-        """Validation, rollouts, checkpoint, top-k and report after (part of) epoch ``epoch`` (0-based)."""
+        """Validation, action error, rollouts, checkpoint, top-k and report after (part of) epoch ``epoch`` (0-based)."""
         tc = self.train_cfg
         done = epoch + 1
         train_loss = dist_utils.all_reduce_sum([self.epoch_loss], self.ctx, self.device)[0] / self.ctx.world_size
@@ -287,6 +286,8 @@ class Trainer:
             record["partial_epoch"] = True
         if self.logger is not None:
             self.logger.log("epoch", self.step, epoch, self.elapsed(), record)
+        if due(self.periodic.action_error_every, done, final):
+            self._log_action_error(epoch)
         rollout = due(self.rollouts.every, done, final)
         evaluated = self.periodic.run_rollouts(done, self._metadata()) if rollout else None
         admitted, dropped = None, []
@@ -303,3 +304,14 @@ class Trainer:
         if self.ctx.is_main and (rollout or final):
             status = "running" if not final else ("stopped at its time limit" if self.time_stopped else "finished")
             write_report(self.run_dir, status=status, extra={**self.report_info, "wall_time_s": self.elapsed()})
+
+    def _log_action_error(self, epoch: int) -> None:
+        """Measure the action error (rank 0), log it as an "action_error" record and pin it to the bar."""
+        errors = self.periodic.action_errors()
+        if errors is None:
+            return
+        if self.logger is not None:
+            self.logger.log("action_error", self.step, epoch, self.elapsed(), errors)
+        shown = VAL_WINDOWS if f"{VAL_WINDOWS}/pos_err_mm" in errors else TRAIN_WINDOWS
+        self.console.pin(pos=f"{errors[f'{shown}/pos_err_mm']:.1f}mm", rot=f"{errors[f'{shown}/rot_err_deg']:.1f}°",
+                         grip=f"{errors[f'{shown}/gripper_acc']:.2f}")
