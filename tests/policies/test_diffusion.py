@@ -85,14 +85,16 @@ def test_config_defaults_and_validation():
         build_config(ToyConfig, sampler="euler")
     with pytest.raises(ConfigError, match="prediction_type"):
         build_config(ToyConfig, prediction_type="v_prediction")
+    assert build_config(ToyConfig, prediction_type="sample").prediction_type == "sample"
     with pytest.raises(ConfigError, match="num_inference_steps"):
         build_config(ToyConfig, num_inference_steps=101)
 
 
+@pytest.mark.parametrize("prediction", ["epsilon", "sample"])
 @pytest.mark.parametrize("sampler,steps", [("ddim", 16), ("ddpm", 100), ("ddim", 10), ("ddpm", 20)])
-def test_sampler_loop_matches_diffusers_step(sampler, steps, generator, monkeypatch):
+def test_sampler_loop_matches_diffusers_step(sampler, steps, prediction, generator, monkeypatch):
     """Our precomputed loop == diffusers' scheduler.step, step by step, with the same noise (float64)."""
-    config = build_config(ToyConfig, sampler=sampler, num_inference_steps=steps)
+    config = build_config(ToyConfig, sampler=sampler, num_inference_steps=steps, prediction_type=prediction)
     policy = ScriptedPolicy(config).double().eval()
     obs = policy.normalize_obs(make_obs(3, config, generator))
     seed = 1234

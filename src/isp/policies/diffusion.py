@@ -3,11 +3,16 @@
 Training (Ho et al.): for a normalised action chunk a0, noise eps ~ N(0, I) and a step
 k ~ U{0, ..., K-1},
 
-    a_k = sqrt(abar_k) a0 + sqrt(1 - abar_k) eps,     loss = || eps_theta(O, a_k, k) - eps ||^2.
+    a_k = sqrt(abar_k) a0 + sqrt(1 - abar_k) eps,     loss = || f_theta(O, a_k, k) - target ||^2,
+
+with target eps (``prediction_type="epsilon"``, the paper and Diffusion Policy) or a0 ("sample":
+the network predicts the clean chunk, which weighs every noise level equally in action space).
 
 Sampling: every scheduler step of DDPM ("fixed_small" variance) and of DDIM (eta = 0) is
 
-    x0 = clip((x - sqrt(1 - abar_t) eps) / sqrt(abar_t), -1, 1)
+    epsilon:  eps = f,  x0 = (x - sqrt(1 - abar_t) eps) / sqrt(abar_t)
+    sample:   x0 = f,   eps = (x - sqrt(abar_t) x0) / sqrt(1 - abar_t)
+    x0 <- clip(x0, -1, 1)
     x  <- c_x0 x0 + c_x x + c_eps eps + sigma z,      z ~ N(0, I),
 
 with per-step coefficients (c_x0, c_x, c_eps, sigma) that only depend on the schedule. The
@@ -58,6 +63,7 @@ from isp.policies.config import PolicyConfig
 SAMPLERS = ("ddim", "ddpm")
 ACTION_FRAMES = ("world", "eef_offset", "gripper")
 BETA_SCHEDULES = ("squaredcos_cap_v2", "linear", "scaled_linear")
+PREDICTION_TYPES = ("epsilon", "sample")
 
 
 @dataclasses.dataclass
@@ -67,7 +73,7 @@ class DiffusionConfig(PolicyConfig):
     Attributes:
         num_train_timesteps: K, the length of the forward (noising) chain.
         beta_schedule: diffusers name of the beta schedule.
-        prediction_type: what the network predicts; only "epsilon" is implemented.
+        prediction_type: what the network predicts: "epsilon" (the noise) or "sample" (the clean chunk).
         clip_sample: clip the predicted clean sample x0 to [-1, 1] at every sampling step.
         sampler: "ddim" (deterministic, eta = 0) or "ddpm" for ``predict_action``.
         num_inference_steps: sampling steps; None means 16 for DDIM and K for DDPM.
@@ -95,8 +101,8 @@ class DiffusionConfig(PolicyConfig):
         super().__post_init__()
         if self.action_frame not in ACTION_FRAMES:
             raise ConfigError(f"config key 'action_frame': {self.action_frame!r} is not one of {', '.join(ACTION_FRAMES)}")
-        if self.prediction_type != "epsilon":
-            raise ConfigError(f"prediction_type {self.prediction_type!r} is not implemented (only 'epsilon')")
+        if self.prediction_type not in PREDICTION_TYPES:
+            raise ConfigError(f"prediction_type {self.prediction_type!r}: expected one of {', '.join(PREDICTION_TYPES)}")
         if self.sampler not in SAMPLERS:
             raise ConfigError(f"sampler {self.sampler!r}: expected one of {', '.join(SAMPLERS)}")
         if self.beta_schedule not in BETA_SCHEDULES:
@@ -195,7 +201,8 @@ class DiffusionPolicyBase(Policy):
         raise NotImplementedError
 
     def denoise_with_cond(self, cond: Any, noisy_action: torch.Tensor, timestep: torch.Tensor) -> torch.Tensor:
-        """cond, noisy action (B, horizon, 10), timestep (B,) int64 -> predicted noise (B, horizon, 10)."""
+        """cond, noisy action (B, horizon, 10), timestep (B,) int64 -> predicted noise (or clean chunk,
+        ``prediction_type="sample"``) (B, horizon, 10)."""
         raise NotImplementedError
 
     # ----- the action frame (Appendix G) ----------------------------------------------------
@@ -270,7 +277,7 @@ class DiffusionPolicyBase(Policy):
         timestep = torch.randint(0, self.config.num_train_timesteps, (B,), device=action.device)
         noisy = self.sqrt_abar[timestep, None, None] * action + self.sqrt_one_minus_abar[timestep, None, None] * noise
         pred = self.denoise_with_cond(self.encode_obs(obs), noisy, timestep)
-        return torch.nn.functional.mse_loss(pred, noise)
+        return torch.nn.functional.mse_loss(pred, noise if self.config.prediction_type == "epsilon" else action)
 
     @torch.no_grad()
     def sample(self, obs: dict[str, torch.Tensor], generator: torch.Generator | None = None) -> torch.Tensor:
@@ -287,11 +294,15 @@ class DiffusionPolicyBase(Policy):
         z = z.to(device)
         x = z[0]
         clip = self.config.clip_sample
+        predicts_noise = self.config.prediction_type == "epsilon"
         for i in range(n):
             t = timesteps[i].expand(B)
             inv_sqrt_a, ratio, c_x0, c_x, c_eps, sigma = coeffs[i]
-            eps = self.denoise_with_cond(cond, x, t)
-            x0 = inv_sqrt_a * x - ratio * eps
+            out = self.denoise_with_cond(cond, x, t)
+            if predicts_noise:
+                eps, x0 = out, inv_sqrt_a * x - ratio * out
+            else:
+                x0, eps = out, (inv_sqrt_a * x - out) / ratio
             if clip:
                 x0 = x0.clamp(-1.0, 1.0)
             x = c_x0 * x0 + c_x * x + c_eps * eps + sigma * z[i + 1]
