@@ -41,6 +41,15 @@ def image_encoder_for(config: DiffusionPolicyConfig) -> ResNetImageEncoder:
     return ResNetImageEncoder(config.image_feature_dim, config.resnet_width, config.num_keypoints)
 
 
+_TINY: dict[str, Any] = {
+    "down_dims": (32, 64, 128),
+    "step_embed_dim": 32,
+    "resnet_width": 8,
+    "num_keypoints": 8,
+    "image_feature_dim": 16,
+}
+
+
 @dataclasses.dataclass
 class DiffusionPolicyConfig(DiffusionConfig):
     """Diffusion Policy sizes (defaults: the U-Net of the paper's comparison, 256/512/1024).
@@ -57,13 +66,10 @@ class DiffusionPolicyConfig(DiffusionConfig):
     presets: ClassVar[dict[str, dict[str, Any]]] = {
         "large": {"down_dims": (512, 1024, 2048)},
         "delta": {"action_frame": "gripper"},  # the paper's Appendix G row: chunks relative to the gripper
-        "tiny": {
-            "down_dims": (32, 64, 128),
-            "step_embed_dim": 32,
-            "resnet_width": 8,
-            "num_keypoints": 8,
-            "image_feature_dim": 16,
-        },
+        "tiny": _TINY,
+        # CPU-scale learning: tiny's sizes, 48 px frames cropped to 44 (as isp_so2 small), the clean chunk as the target (on 5 lift demos,
+        # 1,500 steps: open-loop position error 52 mm -> 10 mm, gripper sign 73% -> 99%)
+        "small": {**_TINY, "image_shape": (3, 44, 44), "prediction_type": "sample"},
     }
 
     resnet_width: int = 64

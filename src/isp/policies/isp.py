@@ -108,6 +108,23 @@ _TINY: dict[str, Any] = {
     "resnet_width": 8,
 }
 
+#: sized to learn on a CPU in minutes: tiny's encoder (the costly part on a CPU), wider SO(3) and
+#: U-Net channels, and the three changes that made small denoisers fit their demos (measured on 5
+#: lift demos, 1,500 steps: open-loop position error 220 mm -> 24 mm at the tiny size, gripper sign
+#: 50% -> 99%): the clean chunk as the target, the chunk relative to the current pose, and the
+#: local-frame pass-through. H-equivariance stays exact.
+_SMALL: dict[str, Any] = {
+    **_TINY,
+    "sphere_channels": (16, 16, 16),
+    "obs_channels": 16,
+    "action_channels": 16,
+    "down_dims": (16, 32),
+    "n_groups": 4,
+    "prediction_type": "sample",
+    "action_frame": "eef_offset",
+    "local_frame_skip": True,
+}
+
 IMAGE_ENCODERS = ("c8", "resnet")
 #: per element and observation step, the proprioception's local-frame lift: 2 gripper values, 3 vectors
 PROPRIO_LIFT_DIM = 2 + 3 * 3
@@ -118,7 +135,7 @@ ABLATIONS: dict[str, dict[str, Any]] = {
     "no_equivariant_unet": {"equivariant_unet": False},
     "delta": {"rotation_correction": False, "action_frame": "gripper"},
 }
-_PRESETS: dict[str, dict[str, Any]] = {"tiny": _TINY, **ABLATIONS}
+_PRESETS: dict[str, dict[str, Any]] = {"tiny": _TINY, "small": _SMALL, **ABLATIONS}
 
 
 @dataclasses.dataclass

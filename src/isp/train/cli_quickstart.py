@@ -1,12 +1,14 @@
 """``isp quickstart``: demos -> a tiny ISP policy trained on the CPU -> evaluation -> report.
 
-Nothing is downloaded: the scripted expert of the ``lift`` task writes 20 demonstrations
-(48x48 eye-in-hand images, the tiny preset's 44x44 crop keeps the paper's 76/84 ratio), a tiny
-ISP-SO(2) (``isp_so2``, preset ``tiny``: the full ISP network at small widths; with 8 group
-elements and one observation step it is cheaper to train than ISP-SO(3), which has 60 and two)
-trains for a fixed time budget, and the EMA policy is evaluated on seeded episodes in 2 simulator
-workers. Each stage prints what it does and how long it took. On a 2-core machine it takes about
-8-10 minutes (``--minutes`` sets the training budget).
+Nothing is downloaded: the scripted expert of the ``lift`` task writes 50 demonstrations
+(seeds 0-49, 48x48 eye-in-hand images, cropped to 44x44 as the paper crops 84 to 76), ISP-SO(2)
+(``isp_so2``, preset ``small``: the full ISP network at CPU widths, predicting the clean chunk
+relative to the current pose; with 8 group elements and one observation step it is cheaper to
+train than ISP-SO(3), which has 60 and two) trains for a fixed time budget without the rotation
+augmentation (a CPU budget is spent on fitting the demos), and the EMA policy is evaluated on 50
+held-out seeded episodes (seeds 100000-100049) in 2 simulator workers. Each stage prints what it
+does and how long it took. On a 2-core machine it takes about 12-13 minutes (``--minutes`` sets
+the training budget).
 
 Layout: ``OUT/data/lift_<N>demos.hdf5`` and the run directory ``OUT/run`` (see ``isp train``).
 Re-running with the same ``--out`` reuses the demos and refuses to overwrite the run.
@@ -22,22 +24,22 @@ from isp.errors import ConfigError
 
 TASK = "lift"
 POLICY = "isp_so2"
-PRESET = "tiny"
+PRESET = "small"
 IMAGE_SIZE = 48
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", default="runs/quickstart", help="output directory (default runs/quickstart)")
-    parser.add_argument("--demos", type=int, default=20, help="scripted-expert demos to generate (default 20)")
-    parser.add_argument("--minutes", type=float, default=5.0, help="training time budget in minutes (default 5)")
-    parser.add_argument("--episodes", type=int, default=10, help="evaluation episodes (default 10)")
+    parser.add_argument("--demos", type=int, default=50, help="scripted-expert demos to generate (default 50)")
+    parser.add_argument("--minutes", type=float, default=9.0, help="training time budget in minutes (default 9)")
+    parser.add_argument("--episodes", type=int, default=50, help="evaluation episodes (default 50)")
     parser.add_argument("--workers", type=int, default=2, help="simulator worker processes (default 2)")
     parser.add_argument("--device", default="cpu", help="torch device (default cpu)")
 
 
 def quickstart_overrides(minutes: float, episodes: int, workers: int) -> dict[str, str]:
-    """The tiny run: constant lr after a short warm-up (the step count depends on the machine),
-    evaluation only at the end, 8 DDIM steps per prediction."""
+    """The CPU run: constant lr after a short warm-up (the step count depends on the machine), no
+    rotation augmentation, evaluation only at the end, 8 DDIM steps per prediction."""
     return {
         "train.batch_size": "32",
         "train.lr": "1e-3",
@@ -51,9 +53,10 @@ def quickstart_overrides(minutes: float, episodes: int, workers: int) -> dict[st
         "train.n_eval_episodes": str(episodes),
         "train.eval_workers": str(workers),
         "train.eval_videos": "2",
-        "train.eval_horizon": "120",
+        "train.eval_horizon": "150",
         "train.log_every": "5",
         "data.val_fraction": "0.1",
+        "data.rotation_augmentation": "false",
         "policy.num_inference_steps": "8",
     }
 
