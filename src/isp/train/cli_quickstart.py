@@ -6,8 +6,8 @@ Nothing is downloaded: the scripted expert of the ``lift`` task writes 50 demons
 relative to the current pose; with 8 group elements and one observation step it is cheaper to
 train than ISP-SO(3), which has 60 and two) trains for a fixed time budget without the rotation
 augmentation (a CPU budget is spent on fitting the demos), and the EMA policy is evaluated on 50
-held-out seeded episodes (seeds 100000-100049) in 2 simulator workers. Each stage prints what it
-does and how long it took. On a 2-core machine it takes about 12-13 minutes (``--minutes`` sets
+held-out seeded episodes of 120 steps (seeds 100000-100049) in 2 simulator workers. Each stage prints what it
+does and how long it took. On a 2-core machine it takes about 14 minutes (``--minutes`` sets
 the training budget).
 
 Layout: ``OUT/data/lift_<N>demos.hdf5`` and the run directory ``OUT/run`` (see ``isp train``).
@@ -31,7 +31,7 @@ IMAGE_SIZE = 48
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", default="runs/quickstart", help="output directory (default runs/quickstart)")
     parser.add_argument("--demos", type=int, default=50, help="scripted-expert demos to generate (default 50)")
-    parser.add_argument("--minutes", type=float, default=9.0, help="training time budget in minutes (default 9)")
+    parser.add_argument("--minutes", type=float, default=8.0, help="training time budget in minutes (default 8)")
     parser.add_argument("--episodes", type=int, default=50, help="evaluation episodes (default 50)")
     parser.add_argument("--workers", type=int, default=2, help="simulator worker processes (default 2)")
     parser.add_argument("--device", default="cpu", help="torch device (default cpu)")
@@ -53,7 +53,7 @@ def quickstart_overrides(minutes: float, episodes: int, workers: int) -> dict[st
         "train.n_eval_episodes": str(episodes),
         "train.eval_workers": str(workers),
         "train.eval_videos": "2",
-        "train.eval_horizon": "150",
+        "train.eval_horizon": "120",
         "train.log_every": "5",
         "data.val_fraction": "0.1",
         "data.rotation_augmentation": "false",
