@@ -1,6 +1,7 @@
 """Speed of every policy against Diffusion Policy, in one run on one machine.
 
-For each method at one preset (default sizes, or ``--preset tiny``): parameter count,
+For each method at one preset (default sizes, or ``--preset tiny`` / ``small``; methods without
+that preset are skipped): parameter count, FLOPs per prediction and per training sample,
 ``predict_action`` latency at batch 1 (diffusion policies with DDIM, 16 steps), one training
 step (forward, backward, AdamW) at ``--batch`` (64 by default), each as a ratio to Diffusion
 Policy, and the achieved FLOP/s (FLOPs counted by ``torch.utils.flop_counter.FlopCounterMode``
@@ -137,16 +138,18 @@ def main() -> int:
         print(f"  measured {name}: infer {r['infer_s']:.3f} s, train {r['train_s']:.3f} s", flush=True)
     base = next((r for r in rows if r["method"] == "diffusion_policy"), None)
     print()
-    print("| method | params (M) | predict_action (s) | vs DP | GFLOP/s (% peak) | train step (s) | vs DP | GFLOP/s (% peak) |")
-    print("|---|---|---|---|---|---|---|---|")
+    print("| method | params (M) | predict_action (s) | vs DP | GFLOP / prediction | GFLOP/s (% peak) | train step (s) | vs DP "
+          "| training GFLOP / sample | GFLOP/s (% peak) |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         vs_i = f"{r['infer_s'] / base['infer_s']:.2f}x" if base else "-"
         vs_t = f"{r['train_s'] / base['train_s']:.2f}x" if base else "-"
         rate_i = r["infer_flops"] / r["infer_s"]
         rate_t = r["train_flops"] / r["train_s"]
         print(
-            f"| {r['method']} | {r['params'] / 1e6:.2f} | {r['infer_s']:.3f} | {vs_i} | {rate_i / 1e9:.1f} ({100 * rate_i / peak:.0f}%) "
-            f"| {r['train_s']:.3f} | {vs_t} | {rate_t / 1e9:.1f} ({100 * rate_t / peak:.0f}%) |"
+            f"| {r['method']} | {r['params'] / 1e6:.2f} | {r['infer_s']:.3f} | {vs_i} | {r['infer_flops'] / 1e9:.2f} "
+            f"| {rate_i / 1e9:.1f} ({100 * rate_i / peak:.0f}%) | {r['train_s']:.3f} | {vs_t} | {r['train_flops'] / args.batch / 1e9:.3f} "
+            f"| {rate_t / 1e9:.1f} ({100 * rate_t / peak:.0f}%) |"
         )
     return 0
 
