@@ -146,3 +146,25 @@ def test_cli_generate_in_parallel(tmp_path):
     path = tmp_path / "cli.hdf5"
     assert main(["generate", "--task", "lift", "--demos", "2", "--out", str(path), "--workers", "2", "--no-progress"]) == 0
     assert seeds_of(path) == [0, 1]
+
+
+def test_demos_go_on_past_the_first_success(lift_file):
+    """The default file records STEPS_AFTER_SUCCESS steps after ``dones`` first turns 1, and the
+    task is still solved at the end; with 0 the demo stops at the first success and is a prefix."""
+    from isp.sim.env import make_env_from_args
+    from isp.sim.rollout import record_expert_episode
+
+    with h5py.File(lift_file, "r") as f:
+        demo = f["data/demo_0"]
+        dones, n = demo["dones"][()], int(demo.attrs["num_samples"])
+        first = int(np.argmax(dones))
+        assert dones[first] == 1 and not dones[:first].any() and dones[first:].all()
+        assert n == first + 1 + gen.STEPS_AFTER_SUCCESS
+        recorded = demo["actions_10d"][()]
+        env = make_env_from_args(f["data"].attrs["env_args"])
+    try:
+        short = record_expert_episode(env, seeds_of(lift_file)[0], steps_after_success=0)
+    finally:
+        env.close()
+    assert short.success and short.num_samples == first + 1 and short.dones[-1] == 1
+    np.testing.assert_array_equal(short.actions_10d, recorded[: first + 1])

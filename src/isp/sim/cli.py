@@ -6,6 +6,7 @@ import argparse
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from isp.sim.generate import STEPS_AFTER_SUCCESS
     from isp.sim.tasks import TASKS
 
     parser.add_argument("--task", required=True, choices=sorted(TASKS), help="task to demonstrate")
@@ -14,6 +15,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
     parser.add_argument("--seed", type=int, default=0, help="first episode seed; seeds seed, seed+1, ... are tried in order")
     parser.add_argument("--image-size", type=int, default=84, help="eye-in-hand image height = width (84 or 224)")
+    parser.add_argument(
+        "--steps-after-success", type=int, default=STEPS_AFTER_SUCCESS,
+        help=f"steps the expert goes on recording after the task first succeeds (default {STEPS_AFTER_SUCCESS})",
+    )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -22,7 +27,7 @@ def run(args: argparse.Namespace) -> int:
 
     summary = generate(
         args.task, args.demos, args.out, workers=args.workers, seed=args.seed,
-        image_size=args.image_size, progress=not args.no_progress,
+        image_size=args.image_size, progress=not args.no_progress, steps_after_success=args.steps_after_success,
     )
     print(summary)
     return 0

@@ -41,24 +41,30 @@ from isp.sim.parallel import ordered_map
 from isp.sim.rollout import Episode
 
 GENERATION_GROUP = "isp_generation"
+# Steps recorded past the first success by default: without them a lift demo ends 1-2 cm up and
+# every window near its end is padded with the threshold pose, so policies learn to stop there.
+STEPS_AFTER_SUCCESS = 15
 IMAGE_COMPRESSION = dict(compression="gzip", compression_opts=4)
 
 _WORKER: dict[str, Any] = {}
 
 
-def _init_worker(env_kwargs: dict[str, Any]) -> None:
+def _init_worker(env_kwargs: dict[str, Any], steps_after_success: int) -> None:
     from isp.sim.env import make_env
     from isp.sim.experts import make_expert
 
     env = make_env(**env_kwargs)
     _WORKER["env"] = env
     _WORKER["expert"] = make_expert(env)
+    _WORKER["steps_after_success"] = steps_after_success
 
 
 def _run_seed(seed: int) -> Episode:
     from isp.sim.rollout import record_expert_episode
 
-    episode = record_expert_episode(_WORKER["env"], seed, expert=_WORKER["expert"])
+    episode = record_expert_episode(
+        _WORKER["env"], seed, expert=_WORKER["expert"], steps_after_success=_WORKER["steps_after_success"]
+    )
     if not episode.success:  # nothing to write: send back a light record
         episode.obs, episode.states = {}, np.zeros((0,))
     return episode
@@ -85,8 +91,8 @@ class GenerationSummary:
         )
 
 
-def _settings(task: str, seed: int, env_kwargs: dict[str, Any]) -> dict[str, Any]:
-    return {"task": task, "seed": int(seed), "env_kwargs": env_kwargs, "format": 1}
+def _settings(task: str, seed: int, env_kwargs: dict[str, Any], steps_after_success: int) -> dict[str, Any]:
+    return {"task": task, "seed": int(seed), "env_kwargs": env_kwargs, "steps_after_success": int(steps_after_success), "format": 2}
 
 
 def _open_output(path: Path, settings: dict[str, Any], env_args: dict[str, Any]) -> h5py.File:
@@ -193,10 +199,13 @@ def generate(
     image_size: int = 84,
     progress: bool = True,
     max_failures: int | None = None,
+    steps_after_success: int = STEPS_AFTER_SUCCESS,
 ) -> GenerationSummary:
     """Write (or complete) ``out`` with ``n_demos`` successful demos of ``task``.
 
     Seeds ``seed, seed + 1, ...`` are tried in order; a failed seed is recorded and never retried.
+    Each demo goes on ``steps_after_success`` steps past the first success (see
+    :func:`isp.sim.rollout.record_expert_episode`).
     Raises :class:`ISPError` when more than ``max_failures`` (default ``n_demos // 2 + 20``) seeds fail
     in this run: the expert is then not good enough for the task.
     """
@@ -207,7 +216,9 @@ def generate(
     path = Path(out)
     env_kwargs = dict(task=task, image_size=int(image_size))
     env_args = env_args_for(**env_kwargs)  # also validates the task name
-    settings = _settings(task, seed, env_kwargs)
+    if steps_after_success < 0:
+        raise ISPError(f"--steps-after-success must be at least 0, got {steps_after_success}")
+    settings = _settings(task, seed, env_kwargs, steps_after_success)
     max_failures = n_demos // 2 + 20 if max_failures is None else max_failures
     start = time.perf_counter()
     with _open_output(path, settings, env_args) as f:
@@ -221,7 +232,7 @@ def generate(
             return summary
         seeds = (s for s in itertools.count(int(seed)) if s not in done and s not in failed)
         bar = _progress(n_demos, n_have, task, progress)
-        results = ordered_map(_init_worker, (env_kwargs,), _run_seed, seeds, workers=workers)
+        results = ordered_map(_init_worker, (env_kwargs, int(steps_after_success)), _run_seed, seeds, workers=workers)
         try:
             for s, episode in results:
                 summary.attempted += 1

@@ -58,11 +58,18 @@ def _observation(robosuite_obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     return values
 
 
-def record_expert_episode(env: SimEnv, seed: int, expert=None) -> Episode:
+def record_expert_episode(env: SimEnv, seed: int, expert=None, steps_after_success: int = 0) -> Episode:
     """Run the task's scripted expert from ``seed`` until success or the horizon, recording every step
-    (the observation and state BEFORE each action, as robomimic does)."""
+    (the observation and state BEFORE each action, as robomimic does).
+
+    With ``steps_after_success = k > 0`` the expert goes on for k more steps once the task first
+    succeeds (a lift keeps lifting), so that a policy also learns what follows the success condition
+    instead of windows padded with the action at the threshold; the episode counts as a success only
+    if the task is still solved at its last step. ``dones`` is 1 from the first success on."""
     import time
 
+    if steps_after_success < 0:
+        raise ValueError(f"steps_after_success must be >= 0, got {steps_after_success}")
     start = time.perf_counter()
     expert = expert if expert is not None else make_expert(env)
     frame = env.reset(seed=seed)
@@ -70,8 +77,9 @@ def record_expert_episode(env: SimEnv, seed: int, expert=None) -> Episode:
     task_state = env.task_state()
     obs_steps: dict[str, list[np.ndarray]] = {k: [] for k in OBS_KEYS}
     actions, actions10, states, rewards, dones = [], [], [], [], []
-    success = False
-    for _ in range(env.horizon):
+    success, reached = False, False
+    remaining = None  # steps still to record after the first success
+    for _ in range(env.horizon + steps_after_success):
         for key, value in _observation(env.last_obs).items():
             obs_steps[key].append(value)
         states.append(env.get_state())
@@ -81,8 +89,13 @@ def record_expert_episode(env: SimEnv, seed: int, expert=None) -> Episode:
         actions10.append(np.asarray(action, dtype=np.float64))
         rewards.append(reward)
         success = info["success"]
-        dones.append(int(success))
-        if done:
+        reached = reached or success
+        dones.append(int(reached))
+        if reached:
+            remaining = steps_after_success if remaining is None else remaining - 1
+            if remaining <= 0:
+                break
+        elif done:
             break
     actions7 = np.asarray(actions, dtype=np.float64)
     return Episode(
