@@ -280,18 +280,28 @@ class DiffusionPolicyBase(Policy):
         return torch.nn.functional.mse_loss(pred, noise if self.config.prediction_type == "epsilon" else action)
 
     @torch.no_grad()
-    def sample(self, obs: dict[str, torch.Tensor], generator: torch.Generator | None = None) -> torch.Tensor:
+    def sample(
+        self, obs: dict[str, torch.Tensor], generator: torch.Generator | None = None, noise: torch.Tensor | None = None
+    ) -> torch.Tensor:
         """Normalised obs (checked) -> normalised action chunk (B, horizon, 10) by the sampler loop, in
-        the network's action frame (see :meth:`action_to_model`)."""
+        the network's action frame (see :meth:`action_to_model`).
+
+        ``noise`` (n + 1, B, horizon, 10), n = the sampler's steps, replaces the drawn noise: ``noise[0]``
+        starts the chain, ``noise[i + 1]`` is step i's (unused by DDIM)."""
         cond = self.encode_obs(obs)
         B = obs["eef_pos"].shape[0]
         dtype, device = self.sqrt_abar.dtype, self.sqrt_abar.device
         timesteps, coeffs = self.sampling_tables(device, dtype)
         n = timesteps.shape[0]
-        noise_device = generator.device if generator is not None else device
-        # all noise at once: z[0] starts the chain, z[i + 1] is the noise of step i
-        z = torch.randn((n + 1, B, self.config.horizon, ACTION_DIM), generator=generator, device=noise_device, dtype=dtype)
-        z = z.to(device)
+        shape = (n + 1, B, self.config.horizon, ACTION_DIM)
+        if noise is None:
+            noise_device = generator.device if generator is not None else device
+            # all noise at once: z[0] starts the chain, z[i + 1] is the noise of step i
+            z = torch.randn(shape, generator=generator, device=noise_device, dtype=dtype).to(device)
+        elif tuple(noise.shape) != shape:
+            raise ValueError(f"noise: expected shape {shape} (sampler steps + 1, B, horizon, 10), got {tuple(noise.shape)}")
+        else:
+            z = noise.to(device=device, dtype=dtype)
         x = z[0]
         clip = self.config.clip_sample
         predicts_noise = self.config.prediction_type == "epsilon"
@@ -309,14 +319,17 @@ class DiffusionPolicyBase(Policy):
         return x
 
     @torch.no_grad()
-    def predict_action(self, obs: dict[str, torch.Tensor], generator: torch.Generator | None = None) -> torch.Tensor:
+    def predict_action(
+        self, obs: dict[str, torch.Tensor], generator: torch.Generator | None = None, noise: torch.Tensor | None = None
+    ) -> torch.Tensor:
         """World-unit obs -> (B, n_action_steps, 10) world actions of steps t .. t + n_action_steps - 1.
 
         The 6-D rotation part is re-orthonormalised (Gram-Schmidt). ``generator`` makes the
-        sampling deterministic (the noise is drawn on the generator's device).
+        sampling deterministic (the noise is drawn on the generator's device); ``noise`` gives it
+        explicitly (see :meth:`sample`).
         """
         obs = self.normalize_obs(obs)
-        action = self.unnormalize_action(self.action_from_model(obs, self.sample(obs, generator)))
+        action = self.unnormalize_action(self.action_from_model(obs, self.sample(obs, generator, noise)))
         start = self.config.n_obs_steps - 1
         action = action[:, start : start + self.config.n_action_steps]
         rot6d = matrix_to_rot6d(rot6d_to_matrix(action[..., ROT6D]))

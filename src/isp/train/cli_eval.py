@@ -2,6 +2,7 @@
 
     isp eval --checkpoint runs/lift/checkpoints/latest --task lift --episodes 50 --workers 2 --video 2
     isp eval --checkpoint runs/lift            # a run directory: its best checkpoint (else latest)
+    isp eval --checkpoint runs/lift --frame-rotation z:45   # the robot's world frame turned 45 deg
 
 Episode seeds are ``--seed, --seed + 1, ...`` (default 100000, the training rollouts' seeds).
 The task defaults to the one the checkpoint was trained for, with the dataset's camera set-up.
@@ -13,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 from pathlib import Path
 
 from isp.errors import CheckpointError, ConfigError
@@ -30,6 +32,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=100_000, help="seed of the first episode (default 100000)")
     parser.add_argument("--device", default="cpu", help="torch device of the policy (default cpu)")
     parser.add_argument("--policy", default=None, help="refuse a checkpoint of another policy type")
+    parser.add_argument(
+        "--frame-rotation", default=None, metavar="SPEC",
+        help="run with the robot's world frame rotated by SPEC: 'z:90', 'x:30,z:45' (in that order), "
+             "'quat:x,y,z,w' or 'i60:K' (element K of I60); the simulator is untouched",
+    )
     parser.add_argument("--out", default=None, help="results directory")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
@@ -70,6 +77,7 @@ def resolve_task(metadata: dict, task: str | None) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    from isp.policies.frame_rotation import parse_frame_rotation
     from isp.train.evaluation import evaluate_checkpoint, write_results
 
     for name in ("episodes", "workers"):
@@ -77,24 +85,26 @@ def run(args: argparse.Namespace) -> int:
             raise ConfigError(f"--{name} must be >= 1, got {getattr(args, name)}")
     if args.video < 0:
         raise ConfigError(f"--video must be >= 0, got {args.video}")
+    rotation = None if args.frame_rotation is None else parse_frame_rotation(args.frame_rotation)
     checkpoint = resolve_checkpoint(Path(args.checkpoint))
     payload = read_checkpoint(checkpoint)
     metadata = payload.get("metadata", {})
     task = resolve_task(metadata, args.task)
     env_kwargs = dict(metadata.get("eval_env") or {}) if task == metadata.get("task") else {}
+    suffix = "" if args.frame_rotation is None else "-frame-" + re.sub(r"[^0-9a-z.]+", "_", args.frame_rotation.lower()).strip("_")
     if args.out is not None:
         out = Path(args.out)
     elif checkpoint.parent.name == "checkpoints":
-        out = checkpoint.parent.parent / "evals" / f"{checkpoint.name}-{task}-seed{args.seed}-n{args.episodes}"
+        out = checkpoint.parent.parent / "evals" / f"{checkpoint.name}-{task}-seed{args.seed}-n{args.episodes}{suffix}"
     else:
-        out = checkpoint.parent / f"{checkpoint.name}-eval-{task}-seed{args.seed}-n{args.episodes}"
+        out = checkpoint.parent / f"{checkpoint.name}-eval-{task}-seed{args.seed}-n{args.episodes}{suffix}"
     if (out / RESULTS_FILE).exists():
         raise ConfigError(f"{out} already holds evaluation results; choose another --out")
     print(f"[eval] checkpoint {checkpoint} ({payload['policy']}, epoch {metadata.get('epoch', '?')}, step {metadata.get('step', '?')})")
     summary = evaluate_checkpoint(
         checkpoint, task=task, episodes=args.episodes, seed=args.seed, workers=args.workers, videos=args.video,
         video_dir=out / "videos" if args.video else None, device=args.device, env_kwargs=env_kwargs,
-        expected_policy=args.policy, video_root=out, progress=not args.no_progress,
+        expected_policy=args.policy, video_root=out, progress=not args.no_progress, frame_rotation=rotation,
     )
     write_results(out / RESULTS_FILE, summary, checkpoint)
     print(json.dumps({k: summary[k] for k in ("task", "episodes", "eval/success_rate", "eval/mean_length", "videos")}))

@@ -34,6 +34,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--minutes", type=float, default=8.0, help="training time budget in minutes (default 8)")
     parser.add_argument("--episodes", type=int, default=50, help="evaluation episodes (default 50)")
     parser.add_argument("--workers", type=int, default=2, help="simulator worker processes (default 2)")
+    parser.add_argument("--seed", type=int, default=0, help="training seed: initialisation, data order (default 0)")
     parser.add_argument("--device", default="cpu", help="torch device (default cpu)")
 
 
@@ -76,6 +77,7 @@ def run(args: argparse.Namespace) -> int:
     run_dir = out / "run"
     overrides = quickstart_overrides(args.minutes, args.episodes, args.workers)
     overrides["train.device"] = args.device
+    overrides["train.seed"] = str(args.seed)
     config = build_run_config(POLICY, dataset, n_demos=args.demos, preset=PRESET, overrides=overrides)
     check_new_run_dir(run_dir, config)  # refuse before spending minutes on demos
     start = time.perf_counter()

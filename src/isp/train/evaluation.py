@@ -10,16 +10,18 @@ from __future__ import annotations
 import json
 import os
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 
 from isp.data.camera import CameraPipeline
 from isp.errors import CheckpointError, ConfigError
-from isp.policies.agent import PolicyAgent
+from isp.policies.agent import Agent, PolicyAgent
+from isp.policies.frame_rotation import FrameRotatedAgent
 from isp.policies.base import Policy, load_policy, read_checkpoint
 
 
@@ -29,18 +31,22 @@ class CheckpointAgentFactory:
     behind the camera pipeline stored with it.
 
     ``threads`` bounds torch's intra-op threads in the worker (several workers share the cores).
+    ``frame_rotation`` (9 floats, a row-major rotation g) drives the agent in the world frame rotated
+    by g about the policy's workspace centre (:class:`~isp.policies.frame_rotation.FrameRotatedAgent`).
     """
 
     checkpoint: str
     device: str = "cpu"
     expected_policy: str | None = None
     threads: int | None = None
+    frame_rotation: tuple[float, ...] | None = None
 
-    def __call__(self) -> PolicyAgent:
+    def __call__(self) -> Agent:
         if self.threads is not None:
             torch.set_num_threads(self.threads)
         policy = load_policy(self.checkpoint, expected_policy=self.expected_policy, map_location=self.device)
-        return PolicyAgent(policy, device=self.device, camera=checkpoint_camera(self.checkpoint))
+        agent = PolicyAgent(policy, device=self.device, camera=checkpoint_camera(self.checkpoint))
+        return in_rotated_frame(agent, self.frame_rotation)
 
 
 @dataclass(frozen=True)
@@ -51,9 +57,19 @@ class LoadedAgentFactory:
     policy: Policy
     device: str = "cpu"
     camera: CameraPipeline = CameraPipeline()
+    frame_rotation: tuple[float, ...] | None = None
 
-    def __call__(self) -> PolicyAgent:
-        return PolicyAgent(self.policy, device=self.device, camera=self.camera)
+    def __call__(self) -> Agent:
+        return in_rotated_frame(PolicyAgent(self.policy, device=self.device, camera=self.camera), self.frame_rotation)
+
+
+def in_rotated_frame(agent: PolicyAgent, frame_rotation: Sequence[float] | None) -> Agent:
+    """``agent`` itself, or wrapped to see the world frame rotated by ``frame_rotation`` (9 floats)
+    about its policy's workspace centre."""
+    if frame_rotation is None:
+        return agent
+    g = np.asarray(frame_rotation, dtype=np.float64).reshape(3, 3)
+    return FrameRotatedAgent(agent, g, agent.policy.normalizer.center)
 
 
 def checkpoint_camera(checkpoint: str | os.PathLike) -> CameraPipeline:
@@ -84,7 +100,7 @@ def eval_env_kwargs(dataset_path: str | os.PathLike | None, task: str) -> dict[s
 
 
 def evaluate_agent(
-    factory: Callable[[], PolicyAgent],
+    factory: Callable[[], Agent],
     policy_name: str,
     task: str,
     episodes: int,
@@ -135,20 +151,29 @@ def evaluate_checkpoint(
     workers: int = 1,
     device: str = "cpu",
     expected_policy: str | None = None,
+    frame_rotation: np.ndarray | None = None,
     **kwargs: Any,
 ) -> dict[str, Any]:
     """:func:`evaluate_agent` with the policy of ``checkpoint``: loaded here (a broken checkpoint fails
-    in one line before any simulator starts) and used in-process, or re-loaded in every worker."""
+    in one line before any simulator starts) and used in-process, or re-loaded in every worker.
+
+    ``frame_rotation`` (3, 3): run the episodes with the robot's world frame rotated by it (see
+    :mod:`isp.policies.frame_rotation`); the summary then has ``frame_rotation`` (row-major)."""
     checkpoint = Path(checkpoint)
     policy = load_policy(checkpoint, expected_policy=expected_policy, map_location=device)
     name = policy.name
+    rotation = None if frame_rotation is None else tuple(float(v) for v in np.asarray(frame_rotation).reshape(9))
     if workers <= 1:
-        factory: Callable[[], PolicyAgent] = LoadedAgentFactory(policy, device, checkpoint_camera(checkpoint))
+        factory: Callable[[], Agent] = LoadedAgentFactory(policy, device, checkpoint_camera(checkpoint), rotation)
     else:
         del policy
         threads = max(1, (os.cpu_count() or 1) // workers) if device == "cpu" else None  # workers share the cores
-        factory = CheckpointAgentFactory(str(checkpoint), device=device, expected_policy=name, threads=threads)
-    return evaluate_agent(factory, name, task, episodes, workers=workers, device=device, **kwargs)
+        factory = CheckpointAgentFactory(str(checkpoint), device=device, expected_policy=name, threads=threads,
+                                         frame_rotation=rotation)
+    summary = evaluate_agent(factory, name, task, episodes, workers=workers, device=device, **kwargs)
+    if rotation is not None:
+        summary["frame_rotation"] = list(rotation)
+    return summary
 
 
 def write_results(path: Path, summary: dict[str, Any], checkpoint: Path) -> None:
