@@ -5,9 +5,13 @@ from __future__ import annotations
 import dataclasses
 import os
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 from isp.data.camera import CameraPipeline
 from isp.errors import ConfigError
+
+if TYPE_CHECKING:
+    from isp.data.lerobot.mapping import FeatureMapping
 
 #: our observation key -> robomimic key (robosuite naming)
 DEFAULT_OBS_KEYS: dict[str, str] = {
@@ -26,7 +30,7 @@ class DataConfig:
     """Settings of :func:`isp.data.build_datasets`.
 
     Args:
-        path: robomimic HDF5 file.
+        path: robomimic HDF5 file, or LeRobot dataset directory (v3.0 or v2.1, ``meta/info.json``).
         n_demos: use the first ``n_demos`` demos in demo order (``demo_0, demo_1, ...``, after the
             mask if any); ``None`` = all.
         filter_key: name of a robomimic mask (``mask/<filter_key>``) that selects the demos.
@@ -58,6 +62,12 @@ class DataConfig:
             files that do not state otherwise are upside down), ``"opencv"`` (stored upright) or
             ``"opengl"`` (stored upside down: flipped vertically when decoded).
         seed: base seed of the augmentation randomness (``make_dataloader`` replaces it by its own).
+        lerobot_features: for a LeRobot dataset, our input -> feature or column range
+            (``image``, ``eef_pos``, ``eef_rot``, ``gripper``, ``action``; see
+            :mod:`isp.data.lerobot.mapping`); empty = the mapping ``isp export`` stored in the dataset.
+        lerobot_rotation, lerobot_action_rotation: orientation format of ``eef_rot`` and of the
+            action's orientation (``quat_xyzw``, ``quat_wxyz``, ``rotvec``, ``rot6d``,
+            ``rot6d_rows``, ``matrix``, ``euler_<seq>``); stated, never guessed.
     """
 
     path: str | os.PathLike = ""
@@ -84,6 +94,9 @@ class DataConfig:
     camera_resize: int | None = None
     camera_interpolation: str = "area"
     seed: int = 0
+    lerobot_features: dict[str, str] = field(default_factory=dict)
+    lerobot_rotation: str = ""
+    lerobot_action_rotation: str = ""
 
     def __post_init__(self) -> None:
         missing = sorted(set(DEFAULT_OBS_KEYS) - set(self.obs_keys))
@@ -115,6 +128,8 @@ class DataConfig:
         if self.image_convention not in IMAGE_CONVENTIONS:
             raise ConfigError(f"DataConfig.image_convention must be one of {IMAGE_CONVENTIONS}, got {self.image_convention!r}")
         self.camera  # validates the camera pipeline's fields
+        if self.lerobot_features or self.lerobot_rotation or self.lerobot_action_rotation:
+            self.lerobot_mapping  # validates the LeRobot feature mapping
         for name in ("jitter_brightness", "jitter_contrast", "jitter_saturation"):
             if not 0.0 <= getattr(self, name) < 1.0:
                 raise ConfigError(f"DataConfig.{name} must be in [0, 1), got {getattr(self, name)}")
@@ -122,6 +137,12 @@ class DataConfig:
     @property
     def camera(self) -> CameraPipeline:
         return CameraPipeline(crop=self.camera_crop, resize=self.camera_resize, interpolation=self.camera_interpolation)
+
+    @property
+    def lerobot_mapping(self) -> "FeatureMapping":
+        from isp.data.lerobot.mapping import FeatureMapping
+
+        return FeatureMapping.from_settings(self.lerobot_features, self.lerobot_rotation, self.lerobot_action_rotation)
 
     @property
     def resolved_pad_after(self) -> int:

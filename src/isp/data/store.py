@@ -1,4 +1,5 @@
-"""Decode a robomimic file once into flat arrays (in memory or a memory-mapped ``.npy`` cache).
+"""Decode a dataset (robomimic HDF5 file or LeRobot directory) once into flat arrays (in memory or
+a memory-mapped ``.npy`` cache).
 
 All frames of the selected demos are concatenated in demo order:
 
@@ -6,7 +7,7 @@ All frames of the selected demos are concatenated in demo order:
 
 (float32, world units), with ``episode_ends`` (E,) the cumulative demo lengths. A sample is then
 index arithmetic on these arrays. The cache lives in ``<cache_dir>/<stem>-<key>/`` where the key
-hashes the file's absolute path, mtime, size and the settings that change the decoded content;
+hashes the dataset's absolute path, its files' mtimes and sizes and the settings that change the decoded content;
 it is written atomically, so a killed run never leaves half a cache behind.
 """
 
@@ -22,8 +23,8 @@ import numpy as np
 
 from isp.atomic import atomic_directory
 from isp.data.config import DataConfig
-from isp.data.convention import image_convention
-from isp.data.reader import open_hdf5, read_demo, scan_file, select_demos
+from isp.data.reader import open_hdf5
+from isp.data.source import is_lerobot, open_source
 from isp.errors import ConfigError, DatasetError
 
 CACHE_VERSION = 2
@@ -68,21 +69,29 @@ class EpisodeStore:
             self.arrays = _open_cache_arrays(Path(self.cache_path))
 
 
-def cache_key(config: DataConfig) -> dict:
-    """What identifies a decoded cache: the file (path, mtime, size) and the content-changing settings."""
-    path = Path(config.path).resolve()
+def _fingerprint(path: Path) -> dict:
+    """(mtime, size) of the file, or of every file of a LeRobot directory."""
+    if path.is_dir():
+        files = sorted(p for p in path.rglob("*") if p.is_file())
+        return {"files": [[str(p.relative_to(path)), p.stat().st_mtime_ns, p.stat().st_size] for p in files]}
     stat = path.stat()
+    return {"mtime_ns": stat.st_mtime_ns, "size": stat.st_size}
+
+
+def cache_key(config: DataConfig) -> dict:
+    """What identifies a decoded cache: the dataset (path, mtimes, sizes) and the content-changing settings."""
+    path = Path(config.path).resolve()
     return {
         "version": CACHE_VERSION,
         "path": str(path),
-        "mtime_ns": stat.st_mtime_ns,
-        "size": stat.st_size,
+        **_fingerprint(path),
         "obs_keys": dict(sorted(config.obs_keys.items())),
         "n_demos": config.n_demos,
         "filter_key": config.filter_key,
         "action_format": config.action_format,
         "image_convention": config.image_convention,
         "camera": config.camera.to_dict(),
+        "lerobot": [dict(sorted(config.lerobot_features.items())), config.lerobot_rotation, config.lerobot_action_rotation],
     }
 
 
@@ -91,7 +100,7 @@ def load_store(config: DataConfig) -> EpisodeStore:
     if not str(config.path):
         raise ConfigError("DataConfig.path is not set")
     path = Path(config.path)
-    if not path.is_file():
+    if not path.is_file() and not is_lerobot(path):
         open_hdf5(path)  # raises the one-line error for a missing file or a directory
     if config.cache_dir is None:
         arrays: dict[str, np.ndarray] = {}
@@ -124,30 +133,24 @@ def load_store(config: DataConfig) -> EpisodeStore:
 def _decode(
     config: DataConfig, allocate: Callable[[str, tuple[int, ...], np.dtype], np.ndarray]
 ) -> tuple[list[str], np.ndarray, tuple[str, str]]:
-    """Validate and decode the selected demos into arrays obtained from ``allocate``; upside-down
-    (OpenGL-convention) images are flipped upright. Returns (demo names, episode ends, convention)."""
-    path = str(config.path)
-    with open_hdf5(path) as f:
-        names = select_demos(f, path, config.filter_key, config.n_demos)
-        layout = scan_file(f, path, names, config.obs_keys, config.action_format)
-        _raise_first(layout.problems, path)
-        convention = image_convention(config.image_convention, layout.env_args, path)
-        flip = convention[0] == "opengl"
+    """Validate and decode the selected episodes into arrays obtained from ``allocate``; upside-down
+    (OpenGL-convention) images are flipped upright. Returns (episode names, episode ends, convention)."""
+    with open_source(config) as source:
+        flip = source.convention[0] == "opengl"
         camera = config.camera
         try:
-            camera.check_input((*layout.image_hw, 3))
+            camera.check_input((*source.image_hw, 3))
         except ValueError as exc:
-            raise DatasetError(f"{path}: obs/{config.obs_keys['image']}: {exc} (data.camera_crop)") from None
-        ends = np.cumsum(layout.lengths).astype(np.int64)
+            raise DatasetError(f"{source.path}: {source.image_key}: {exc} (data.camera_crop)") from None
+        ends = np.cumsum(source.lengths).astype(np.int64)
         n = int(ends[-1])
-        h, w = camera.output_size(*layout.image_hw)
+        h, w = camera.output_size(*source.image_hw)
         out = {"image": allocate("image", (n, 3, h, w), np.dtype(np.uint8))}
         for key, dim in FLOAT_ARRAYS.items():
             out[key] = allocate(key, (n, dim), np.dtype(np.float32))
         start = 0
-        for name, length in zip(names, layout.lengths):
-            values, problems = read_demo(f, layout, name, config.obs_keys)
-            _raise_first(problems, path)
+        for i, length in enumerate(source.lengths):
+            values = source.read(i)
             stop = start + length
             image = values["image"][:, ::-1] if flip else values["image"]
             for t in range(0, length, CAMERA_CHUNK):  # bounded float memory for large raw frames
@@ -156,13 +159,7 @@ def _decode(
             for key in FLOAT_ARRAYS:
                 out[key][start:stop] = values[key]
             start = stop
-    return names, ends, convention
-
-
-def _raise_first(problems: list[str], path: str) -> None:
-    if problems:
-        more = f" [and {len(problems) - 1} more problem(s): run `isp data check {path}`]" if len(problems) > 1 else ""
-        raise DatasetError(problems[0] + more)
+    return source.names, ends, source.convention
 
 
 def _build_cache(config: DataConfig, directory: Path, key: dict) -> None:

@@ -1,0 +1,79 @@
+"""A dataset opened for decoding: its episodes' names and lengths, image size, image convention
+and a reader of one episode's values; one shape for robomimic HDF5 files and LeRobot directories."""
+
+from __future__ import annotations
+
+import contextlib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable, Iterator
+
+import numpy as np
+
+from isp.data.config import DataConfig
+from isp.data.convention import image_convention
+from isp.data.reader import open_hdf5, read_demo, scan_file, select_demos
+from isp.errors import DatasetError
+
+
+@dataclass
+class EpisodeSource:
+    """``read(i)`` -> values of episode ``i`` (float ``eef_pos``, ``eef_quat``, ``gripper_qpos``,
+    ``action`` (L, 10) and ``image`` (L, H, W, 3) uint8 as stored), raising its first problem."""
+
+    path: str
+    image_key: str  # where the images are, for messages
+    names: list[str]
+    lengths: list[int]
+    image_hw: tuple[int, int]
+    convention: tuple[str, str]  # ("opencv" | "opengl", why)
+    read: Callable[[int], dict[str, np.ndarray]]
+
+
+def raise_first(problems: list[str], path: str) -> None:
+    if problems:
+        more = f" [and {len(problems) - 1} more problem(s): run `isp data check {path}`]" if len(problems) > 1 else ""
+        raise DatasetError(problems[0] + more)
+
+
+def is_lerobot(path: str | Path) -> bool:
+    from isp.data.lerobot.meta import is_lerobot_dir
+
+    return Path(path).is_dir() and is_lerobot_dir(path)
+
+
+@contextlib.contextmanager
+def open_source(config: DataConfig) -> Iterator[EpisodeSource]:
+    """The validated episodes ``config`` selects, from an HDF5 file or a LeRobot directory."""
+    if is_lerobot(config.path):
+        from isp.data.lerobot.source import lerobot_source
+
+        yield lerobot_source(config)
+        return
+    path = str(config.path)
+    with open_hdf5(path) as f:
+        names = select_demos(f, path, config.filter_key, config.n_demos)
+        layout = scan_file(f, path, names, config.obs_keys, config.action_format)
+        raise_first(layout.problems, path)
+
+        def read(i: int) -> dict[str, np.ndarray]:
+            values, problems = read_demo(f, layout, names[i], config.obs_keys)
+            raise_first(problems, path)
+            return values
+
+        convention = image_convention(config.image_convention, layout.env_args, path)
+        yield EpisodeSource(path, f"obs/{config.obs_keys['image']}", names, layout.lengths, layout.image_hw, convention, read)
+
+
+def dataset_env_args(path: str | Path) -> dict | None:
+    """robomimic ``env_args`` of a dataset: the HDF5 attribute, or ``meta/isp.json`` of a LeRobot
+    directory written by ``isp export`` (None when there are none)."""
+    if is_lerobot(path):
+        from isp.data.lerobot.meta import read_meta
+        from isp.data.lerobot.reader import read_isp_meta
+
+        return read_isp_meta(read_meta(path)).get("env_args")
+    from isp.data.reader import read_env_args
+
+    with open_hdf5(path) as f:
+        return read_env_args(f, str(path))
