@@ -14,7 +14,8 @@ from isp.errors import ISPError
 
 # sub-command -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
-    "data": ("isp.data.cli", "inspect and validate robomimic HDF5 datasets"),
+    "data": ("isp.data.cli", "inspect and validate datasets (robomimic HDF5 files, LeRobot directories)"),
+    "export": ("isp.data.cli_export", "convert a robomimic HDF5 file to a LeRobot dataset directory, or back"),
     "generate": ("isp.sim.cli", "generate scripted-expert demonstrations in simulation"),
     "train": ("isp.train.cli_train", "train a policy on a dataset"),
     "eval": ("isp.train.cli_eval", "evaluate a checkpoint in simulation"),

@@ -1,4 +1,5 @@
-"""``inspect`` (what a file holds) and ``check`` (everything the loader relies on) for robomimic files."""
+"""``inspect`` (what a file holds) and ``check`` (everything the loader relies on) for robomimic files
+and (through :mod:`isp.data.lerobot.checks`) LeRobot directories."""
 
 from __future__ import annotations
 
@@ -21,6 +22,7 @@ from isp.data.reader import (
     scan_file,
     select_demos,
 )
+from isp.data.source import is_lerobot
 from isp.errors import DatasetError
 
 ACTION_KINDS = {
@@ -44,10 +46,15 @@ def _action_kind(source: str | None, dim: int | None, controller: str) -> str:
 
 
 def inspect(path: str | os.PathLike, obs_keys: dict[str, str] | None = None) -> dict:
-    """Describe a robomimic file: demos, steps, keys and per-step shapes, action kind, env, masks.
+    """Describe a robomimic file: demos, steps, keys and per-step shapes, action kind, env, masks
+    (a LeRobot directory: see :func:`isp.data.lerobot.checks.inspect`).
 
     Raises DatasetError only when the file is not a readable robomimic file at all.
     """
+    if is_lerobot(path):
+        from isp.data.lerobot import checks as lerobot_checks
+
+        return lerobot_checks.inspect(path)
     path = str(path)
     obs_keys = dict(DEFAULT_OBS_KEYS if obs_keys is None else obs_keys)
     with open_hdf5(path) as f:
@@ -96,6 +103,7 @@ def check(
     filter_key: str | None = None,
     action_format: str = "auto",
     read_images: bool = True,
+    lerobot: dict | None = None,
 ) -> list[str]:
     """Every problem the loader would stop at, one line each (empty list: the file is usable).
 
@@ -104,7 +112,18 @@ def check(
     (NaN/inf, unit quaternions, orthonormal rotation columns, readable chunks) of every demo (of
     ``filter_key`` if given). ``read_images=False`` checks the image datasets' layout without
     decompressing them. Raises DatasetError when the file cannot be read as robomimic at all.
+    A LeRobot directory is checked by :func:`isp.data.lerobot.checks.check` with the mapping
+    ``lerobot`` (the DataConfig fields ``lerobot_features``, ``lerobot_rotation``,
+    ``lerobot_action_rotation``; ``filter_key`` names a split).
     """
+    if is_lerobot(path):
+        from isp.data.lerobot import checks as lerobot_checks
+
+        settings = lerobot or {}
+        return lerobot_checks.check(
+            path, settings.get("lerobot_features"), settings.get("lerobot_rotation", ""), settings.get("lerobot_action_rotation", ""),
+            filter_key, read_images,
+        )
     path = str(path)
     obs_keys = dict(DEFAULT_OBS_KEYS if obs_keys is None else obs_keys)
     problems: list[str] = []

@@ -77,3 +77,14 @@ def dataset_env_args(path: str | Path) -> dict | None:
 
     with open_hdf5(path) as f:
         return read_env_args(f, str(path))
+
+
+def stored_lerobot_mapping(path: str | Path) -> dict:
+    """The DataConfig mapping fields ``isp export`` stored in a LeRobot directory ({} otherwise), so
+    that a run's config states the mapping it trained with."""
+    if not is_lerobot(path):
+        return {}
+    from isp.data.lerobot.meta import read_meta
+    from isp.data.lerobot.reader import read_isp_meta
+
+    return dict(read_isp_meta(read_meta(path)).get("mapping") or {})

@@ -75,6 +75,8 @@ def _coerce(value: Any, annotation: Any, key: str) -> Any:
         if args and len(args) != len(value):
             raise ConfigError(f"config key {key!r}: expected {len(args)} values, got {len(value)} ({value!r})")
         return tuple(_coerce(v, a, key) for v, a in zip(value, args or [Any] * len(value)))
+    if origin is dict and isinstance(value, str):
+        return _parse_mapping(value, key)
     if annotation is bool:
         if isinstance(value, bool):
             return value
@@ -101,6 +103,26 @@ def _coerce(value: Any, annotation: Any, key: str) -> Any:
             raise ConfigError(f"config key {key!r}: expected a string, got {value!r}")
         return value
     return value
+
+
+def _parse_mapping(value: str, key: str) -> dict[str, str]:
+    """A JSON object, or ``a=x,b=y`` pairs (a command-line value for a dict field)."""
+    text = value.strip()
+    if text.startswith("{"):
+        try:
+            parsed = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise ConfigError(f"config key {key!r}: not a JSON object ({exc})") from None
+        if not isinstance(parsed, dict):
+            raise ConfigError(f"config key {key!r}: expected a JSON object, got {value!r}")
+        return parsed
+    out = {}
+    for pair in filter(None, (p.strip() for p in text.split(","))):
+        name, sep, item = pair.partition("=")
+        if not sep or not name.strip():
+            raise ConfigError(f"config key {key!r}: expected NAME=VALUE pairs separated by commas, got {pair!r}")
+        out[name.strip()] = item.strip()
+    return out
 
 
 def field_types(cls: type) -> dict[str, Any]:

@@ -19,12 +19,13 @@ from pathlib import Path
 from isp.errors import ConfigError
 from isp.policies.base import policy_class, policy_names
 from isp.policies.config import parse_overrides, replace_config
+from isp.data.source import is_lerobot
 from isp.train.config import RunConfig, build_run_config, split_overrides
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--policy", help=f"policy name ({', '.join(policy_names())})")
-    parser.add_argument("--dataset", help="robomimic HDF5 file (e.g. written by `isp generate`)")
+    parser.add_argument("--dataset", help="robomimic HDF5 file (e.g. written by `isp generate`) or LeRobot dataset directory")
     parser.add_argument("--demos", type=int, default=None, help="use the first N demos (default: all)")
     parser.add_argument("--preset", default=None, help="policy preset, e.g. 'tiny' for a CPU trial (default: the paper's sizes)")
     parser.add_argument("--out", default=None, help="run directory (default: runs/<policy>-<dataset>-<time>)")
@@ -61,8 +62,9 @@ def config_from_args(args: argparse.Namespace) -> tuple[RunConfig, Path, bool]:
     if args.policy is None or args.dataset is None:
         raise ConfigError("isp train needs --policy and --dataset (or --resume RUN_DIR)")
     dataset = Path(args.dataset)
-    if not dataset.is_file():
-        raise ConfigError(f"--dataset {dataset}: no such file")
+    if not dataset.is_file() and not is_lerobot(dataset):
+        what = "not a LeRobot dataset (no meta/info.json)" if dataset.is_dir() else "no such file"
+        raise ConfigError(f"--dataset {dataset}: {what}")
     config = build_run_config(args.policy, dataset, n_demos=args.demos, preset=args.preset, overrides=overrides)
     if args.out is None and distributed.launched_by_torchrun():
         raise ConfigError("with torchrun, give the run directory with --out (every process must name the same one)")

@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from isp.data.config import DataConfig
+from isp.data.source import stored_lerobot_mapping
 from isp.errors import ConfigError
 from isp.policies.base import policy_class
 from isp.policies.config import (
@@ -260,6 +261,8 @@ def build_run_config(
     train = config_from_dict(TrainConfig, {**(train_defaults or {}), **routed["train"]})
     data_values.update(DATA_DEFAULTS)
     data_values.update(path=str(Path(dataset).expanduser().resolve()), n_demos=n_demos, seed=train.seed, **routed["data"])
+    if not any(key.startswith("lerobot_") for key in routed["data"]):
+        data_values.update(stored_lerobot_mapping(dataset))
     data = config_from_dict(DataConfig, data_values)
     return RunConfig(policy=policy, preset=preset, policy_config=policy_cfg, data=data, train=train)
 

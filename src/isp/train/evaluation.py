@@ -66,12 +66,11 @@ def eval_env_kwargs(dataset_path: str | os.PathLike | None, task: str) -> dict[s
     the dataset was recorded in that task (its ``env_args``), the simulator's defaults otherwise."""
     from isp.sim.env import env_kwargs_from_args
 
-    if dataset_path is None or not Path(dataset_path).is_file():
+    if dataset_path is None or not Path(dataset_path).exists():
         return {}
-    from isp.data.reader import open_hdf5, read_env_args
+    from isp.data.source import dataset_env_args
 
-    with open_hdf5(dataset_path) as f:
-        env_args = read_env_args(f, str(dataset_path))
+    env_args = dataset_env_args(dataset_path)
     if not env_args:
         return {}
     try:

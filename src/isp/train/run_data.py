@@ -114,9 +114,8 @@ def to_device(batch: Any, device: torch.device) -> Any:
 
 
 def dataset_env_name(path: str | os.PathLike) -> str | None:
-    """``env_name`` of the dataset's robomimic ``env_args`` (None when the file has none)."""
-    from isp.data.reader import open_hdf5, read_env_args
+    """``env_name`` of the dataset's robomimic ``env_args`` (None when the dataset has none)."""
+    from isp.data.source import dataset_env_args
 
-    with open_hdf5(path) as f:
-        env_args = read_env_args(f, str(path))
+    env_args = dataset_env_args(path)
     return None if env_args is None else env_args.get("env_name")

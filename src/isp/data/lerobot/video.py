@@ -57,7 +57,7 @@ def stream_info(path: Path, where: str) -> StreamInfo:
         stream = container.streams.video[0]
         rate = stream.average_rate or stream.guessed_rate
         return StreamInfo(
-            stream.codec_context.name, stream.codec_context.width, stream.codec_context.height,
+            stream.codec_context.codec.canonical_name, stream.codec_context.width, stream.codec_context.height,
             stream.codec_context.pix_fmt, float(rate) if rate else None, int(stream.frames or 0) or None,
         )
 
@@ -74,8 +74,9 @@ def decode_span(path: Path, where: str, start: float, n_frames: int, fps: float)
     with _open(path, where) as container:
         stream = container.streams.video[0]
         stream.thread_type = "AUTO"
-        if not decodable(stream.codec_context.name):
-            raise DatasetError(f"{where}: codec {stream.codec_context.name!r} has no decoder in this PyAV build")
+        codec = stream.codec_context.codec.canonical_name
+        if not decodable(codec):
+            raise DatasetError(f"{where}: unknown codec {codec!r}: this PyAV build has no decoder for it")
         if start > 0:
             container.seek(int(start / stream.time_base), stream=stream, backward=True, any_frame=False)
         try:
