@@ -64,14 +64,16 @@ def _names_text(feature: Feature) -> list[str]:
     return [str(n) for n in names] if isinstance(names, list) else []
 
 
+def _is_joints(feature: Feature) -> bool:
+    names = [n.lower() for n in _names_text(feature)]
+    return bool(names) and all(any(w in n for w in (*JOINT_WORDS, "gripper")) for n in names)
+
+
 def joint_hint(meta: LeRobotMeta) -> str:
-    """A sentence for datasets whose state features name joints only ('' otherwise)."""
-    joints = [
-        f for f in meta.features.values()
-        if f.name.startswith("observation") and not f.is_video and _names_text(f)
-        and all(any(w in n.lower() for w in JOINT_WORDS) or "gripper" in n.lower() for n in _names_text(f))
-    ]
-    if not joints:
+    """A sentence for datasets whose observation vectors all name joints ('' otherwise)."""
+    vectors = [f for f in meta.features.values() if f.name.startswith("observation") and not f.is_video]
+    joints = [f for f in vectors if _is_joints(f)]
+    if not joints or len(joints) < len(vectors):
         return ""
     names = ", ".join(_names_text(joints[0])[:4])
     return (

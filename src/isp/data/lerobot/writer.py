@@ -197,8 +197,8 @@ def export_lerobot(
 
 def export_robomimic(src: str | os.PathLike, out: str | os.PathLike, config: DataConfig | None = None) -> Path:
     """Write the episodes of LeRobot directory ``src`` (read with ``config``'s mapping, or the one
-    stored by ``isp export``) as a robomimic HDF5 file ``out`` with ISP's observation keys, 7-D
-    ``actions`` [pos, rotvec, gripper] and ``actions_10d``."""
+    stored by ``isp export``) as a robomimic HDF5 file ``out`` with ISP's observation keys, their
+    ``next_obs``, 7-D ``actions`` [pos, rotvec, gripper], ``actions_10d`` and ``dones``."""
     config = config or DataConfig()
     config = config.replace(path=src)
     env_args = dataset_env_args(src) or {}
@@ -215,6 +215,23 @@ def export_robomimic(src: str | os.PathLike, out: str | os.PathLike, config: Dat
     return out
 
 
+def _write_next_obs(demo: h5py.Group, length: int) -> None:
+    """robomimic's ``next_obs/<key>[t] = obs/<key>[t + 1]``; a recording has no observation after its
+    last action, so the last row repeats the last observation. Images are a virtual dataset over
+    ``obs/<key>`` (stored once; the source file "." keeps it valid when the file is moved)."""
+    following = np.minimum(np.arange(length) + 1, length - 1)
+    for key, value in demo["obs"].items():
+        if key != DEFAULT_OBS_KEYS["image"]:
+            demo.create_dataset(f"next_obs/{key}", data=value[()][following])
+            continue
+        layout = h5py.VirtualLayout(shape=value.shape, dtype=value.dtype)
+        source = h5py.VirtualSource(".", value.name, shape=value.shape)
+        if length > 1:
+            layout[: length - 1] = source[1:]
+        layout[length - 1 :] = source[length - 1 :]
+        demo.create_virtual_dataset(f"next_obs/{key}", layout)
+
+
 def _write_robomimic(config: DataConfig, path: Path, env_args: dict) -> None:
     total = 0
     with open_source(config) as source, h5py.File(path, "w") as f:
@@ -229,6 +246,7 @@ def _write_robomimic(config: DataConfig, path: Path, env_args: dict) -> None:
             demo.create_dataset(f"obs/{DEFAULT_OBS_KEYS['image']}", data=np.ascontiguousarray(image), compression="gzip", compression_opts=4)
             for ours in ("eef_pos", "eef_quat", "gripper_qpos"):
                 demo.create_dataset(f"obs/{DEFAULT_OBS_KEYS[ours]}", data=values[ours])
+            _write_next_obs(demo, length)
             demo.create_dataset("actions", data=to_rotvec_action(values["action"]))
             demo.create_dataset("actions_10d", data=values["action"])
             demo.create_dataset("dones", data=(np.arange(length) == length - 1).astype(np.int64))
