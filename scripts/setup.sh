@@ -25,4 +25,8 @@ echo "[setup] installing PyTorch (${ISP_TORCH:-torch==2.13.0})"
 .venv/bin/python -m pip install -q --disable-pip-version-check "${ISP_TORCH:-torch==2.13.0}"
 echo "[setup] installing isp and its dependencies"
 .venv/bin/python -m pip install -q --disable-pip-version-check -e ".[dev]"
+# robomimic's own SequenceDataset reads our files in tests/data/test_robomimic_compat.py. Without its
+# dependencies: it pins torchvision (for its models only), and the dataset reader needs none of them.
+echo "[setup] installing robomimic 0.3.0 (no dependencies) for the compatibility test"
+.venv/bin/python -m pip install -q --disable-pip-version-check --no-deps robomimic==0.3.0
 echo "[setup] done: .venv/bin/isp --help"
