@@ -175,7 +175,7 @@ CASES = [
     ("episode-gap", _gap, {}, ["meta/episodes", "episode index gap: [1] missing"]),
     ("video-short", _short_video, {}, ["file-000.mp4", "video shorter than its frames", "episode 2"]),
     ("length", _length, {}, ["episode 1: 16 frames, but meta/episodes gives length 17"]),
-    ("unknown-codec", _unknown_codec, {}, ["file-000.mp4"]),
+    ("unknown-codec", _unknown_codec, {}, ["file-000.mp4", "unknown codec", "observation.images.wrist", "'av1'"]),
 ]
 
 

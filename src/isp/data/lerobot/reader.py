@@ -89,7 +89,8 @@ class Layout:
     meta: LeRobotMeta
     mapping: FeatureMapping
     episodes: list[Episode]
-    image_hw: tuple[int, int] | None = None
+    image_hw: tuple[int, int] | None = None  # None: no usable image feature
+    videos_ok: bool = True  # every video file opened, is decodable and of the feature's size
     problems: list[str] = field(default_factory=list)
 
 
@@ -130,12 +131,14 @@ def scan(meta: LeRobotMeta, mapping: FeatureMapping, episodes: list[Episode]) ->
 def _scan_videos(layout: Layout, key: str) -> None:
     """Every video file of the episodes: present, decodable, of the feature's frame size."""
     meta = layout.meta
+    before = len(layout.problems)
     for file in dict.fromkeys(e.videos[key].file for e in layout.episodes):
         where = meta.where(file)
+        stated = (meta.features[key].info or {}).get("video.codec")
         try:
             stream = stream_info(meta.root / file, where)
         except DatasetError as exc:
-            layout.problems.append(str(exc))
+            layout.problems.append(f"{exc} (feature {key}; info.json states video.codec {stated!r})")
             continue
         if not decodable(stream.codec):
             layout.problems.append(f"{where}: unknown codec {stream.codec!r}: this PyAV build has no decoder for it (feature {key})")
@@ -143,6 +146,7 @@ def _scan_videos(layout: Layout, key: str) -> None:
             layout.problems.append(
                 f"{where}: frames of {stream.height}x{stream.width}, but features/{key} has shape {meta.features[key].shape}"
             )
+    layout.videos_ok = len(layout.problems) == before
 
 
 class TableCache:
@@ -226,7 +230,7 @@ def read_episode(
             continue
         raw[ours] = values
     out = _convert(raw, mapping, f"{where}: episode {episode.index}", problems)
-    if with_images and layout.image_hw is not None:
+    if with_images and layout.image_hw is not None and layout.videos_ok:
         key = mapping.columns["image"].feature
         span = episode.videos[key]
         frames, video_problems = decode_span(meta.root / span.file, meta.where(span.file), span.from_timestamp, length, meta.fps)

@@ -7,6 +7,7 @@ stream with missing frames or another frame rate is reported, never silently shi
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -55,6 +56,8 @@ def stream_info(path: Path, where: str) -> StreamInfo:
     """Codec, size and frame rate of the first video stream of ``path``."""
     with _open(path, where) as container:
         stream = container.streams.video[0]
+        if stream.codec_context is None:
+            raise DatasetError(f"{where}: unknown codec: this PyAV build cannot identify or decode the video stream")
         rate = stream.average_rate or stream.guessed_rate
         return StreamInfo(
             stream.codec_context.codec.canonical_name, stream.codec_context.width, stream.codec_context.height,
@@ -73,6 +76,8 @@ def decode_span(path: Path, where: str, start: float, n_frames: int, fps: float)
     period = 1.0 / fps
     with _open(path, where) as container:
         stream = container.streams.video[0]
+        if stream.codec_context is None:
+            raise DatasetError(f"{where}: unknown codec: this PyAV build cannot identify or decode the video stream")
         stream.thread_type = "AUTO"
         codec = stream.codec_context.codec.canonical_name
         if not decodable(codec):
@@ -110,6 +115,7 @@ def decode_span(path: Path, where: str, start: float, n_frames: int, fps: float)
 def encode(path: Path, frames: list[np.ndarray], fps: int, codec: str, crf: int | None, gop: int | None) -> StreamInfo:
     """Write (H, W, 3) uint8 RGB frames (all of equal size) as one MP4 stream; returns its facts."""
     path.parent.mkdir(parents=True, exist_ok=True)
+    os.environ.setdefault("SVT_LOG", "1")  # SVT-AV1 prints its whole configuration to stderr otherwise; errors only
     height, width = frames[0].shape[:2]
     options = {}
     if crf is not None:
