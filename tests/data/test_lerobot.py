@@ -27,6 +27,7 @@ sys.path.insert(0, str(Path(__file__).parent / "fixtures"))
 import make_lerobot_fixture as fixture  # noqa: E402
 
 FIXTURE = Path(__file__).parent / "fixtures" / "lerobot_v30"
+DECODED = Path(__file__).parent / "fixtures" / "lerobot_v30_decoded.npz"
 VIDEO = "observation.images.wrist"
 MAPPING = {
     "lerobot_features": {
@@ -75,7 +76,9 @@ def test_reads_the_fixture_in_our_convention():
     np.testing.assert_allclose(store.arrays["action"], expected, atol=1e-5)
     image = cat("image").transpose(0, 3, 1, 2).astype(np.float64)
     assert store.arrays["image"].shape == image.shape
-    assert np.abs(store.arrays["image"] - image).mean() < 4.0  # AV1 at crf 30 on smooth bands
+    assert np.abs(store.arrays["image"] - image).mean() < 8.0  # AV1 at crf 30, 4:2:0 chroma, on 32x32 colour bands
+    # the very pixels LeRobot's own LeRobotDataset decodes (open_with_lerobot.py --dump, pyav backend)
+    np.testing.assert_array_equal(store.arrays["image"], np.load(DECODED)["observation__images__wrist"])
 
 
 def test_stated_orientation_format_is_used_not_guessed():
@@ -208,7 +211,7 @@ def _smooth_images(path: Path) -> None:
             n, h, w, _ = demo[key].shape
             y, x = np.mgrid[0:h, 0:w] / h
             t = np.arange(n)[:, None, None, None] / n
-            image = 127.5 + 90 * np.sin(2 * np.pi * (x[..., None] + 0.5 * y[..., None] + t + np.arange(3) / 3))
+            image = 127.5 + 90 * np.sin(2 * np.pi * (0.5 * x[..., None] + 0.25 * y[..., None] + t + np.arange(3) / 3))
             del demo[key]
             demo[key] = image.round().astype(np.uint8)
 
@@ -225,7 +228,7 @@ def test_export_to_lerobot_and_back(tmp_path: Path, make_file, capsys):
     assert b.episode_lengths.tolist() == a.episode_lengths.tolist()
     for key in ("eef_pos", "eef_quat", "gripper_qpos", "action"):
         np.testing.assert_allclose(b.arrays[key], a.arrays[key], atol=1e-6)
-    assert np.abs(b.arrays["image"].astype(np.float64) - a.arrays["image"]).mean() < 6.0
+    assert np.abs(b.arrays["image"].astype(np.float64) - a.arrays["image"]).mean() < 10.0  # AV1 crf 30 at 16x16; one frame off: ~27
     back = tmp_path / "back.hdf5"
     assert main(["export", "--format", "robomimic", str(lerobot_dir), str(back)]) == 0
     assert check(back) == []
@@ -236,8 +239,12 @@ def test_export_to_lerobot_and_back(tmp_path: Path, make_file, capsys):
         assert json.loads(f["data"].attrs["env_args"])["env_name"] == "Lift"
 
 
-def test_train_config_stores_the_mapping(tmp_path: Path):
+def test_train_config_stores_the_mapping(tmp_path: Path, make_file):
+    from isp.data.lerobot.writer import EXPORT_MAPPING
     from isp.train.config import build_run_config
+
+    exported = export_lerobot(make_file(n_demos=2, image_size=16), tmp_path / "exported", fps=20)
+    assert build_run_config("isp_so2", exported).to_dict()["data"]["lerobot_features"] == EXPORT_MAPPING["lerobot_features"]
 
     run = build_run_config("isp_so2", FIXTURE, overrides={
         "data.lerobot_features": ",".join(f"{k}={v}" for k, v in MAPPING["lerobot_features"].items()),
