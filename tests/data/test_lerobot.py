@@ -285,3 +285,11 @@ def test_decoded_once_into_the_cache(tmp_path: Path):
     second = load_store(cfg)
     assert second.cache_path == first.cache_path
     np.testing.assert_array_equal(second.arrays["image"], first.arrays["image"])
+
+
+def test_splits_and_first_episodes():
+    assert load_store(config(filter_key="train", n_demos=2)).demo_names == ["episode_0", "episode_1"]
+    with pytest.raises(DatasetError, match="splits/valid: no such split \\(splits: \\['train'\\]\\)"):
+        load_store(config(filter_key="valid"))
+    with pytest.raises(DatasetError, match="asked for the first 5 episodes but the dataset has only 3"):
+        load_store(config(n_demos=5))

@@ -1,4 +1,5 @@
-"""robomimic/MimicGen HDF5 datasets to training batches: reading, checks, conversion, normalisation, augmentation.
+"""robomimic/MimicGen HDF5 files and LeRobot dataset directories (:mod:`isp.data.lerobot`) to training
+batches: reading, checks, conversion, normalisation, augmentation.
 
 Entry points: :func:`build_datasets` (train / val datasets split by episode and the fitted
 :class:`~isp.geometry.normalization.PositionNormalizer`), :func:`make_dataloader`,
