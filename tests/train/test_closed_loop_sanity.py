@@ -4,9 +4,11 @@ Everything between the data and the controller is on this path: demo generation,
 windows, normaliser, the policy's action frame and prediction type, EMA, the sampler, the agent's
 observation history, the chunk executor and the simulator. The test asserts the open-loop fit on
 the demos' own windows (measured with the epsilon target before the fix: 52 mm and 73% gripper
-sign after 1,500 steps; with the clean-chunk target 10 mm and 98%), then runs the policy in closed
-loop from the demos' seeds and prints its success. Closed-loop replay (4 of 5) is not asserted
-yet: at this CPU budget the policy grasps about 1 cm off centre and then does not lift.
+sign after 1,500 steps; with the clean-chunk target 10 mm and 98%) and that the policy replays at
+least 4 of the 5 demos in closed loop from their seeds. Replay failed (0 of 5: the policy grasped
+and then held the cube at the lift threshold) until the demos went on past the first success
+(``isp generate --steps-after-success``, default 15): demos that ended at the threshold padded
+every late window with the threshold pose.
 """
 
 from __future__ import annotations
@@ -72,3 +74,4 @@ def test_policy_fit_to_five_demos_replays_them(case, lift_demos, tmp_path):
     assert error["train_windows/rot_err_deg"] < 5.0, report
     assert error["train_windows/gripper_acc"] > 0.9, report
     assert summary["episodes"] == N_DEMOS
+    assert summary["eval/success_rate"] >= 0.8, report

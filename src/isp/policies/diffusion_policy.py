@@ -67,9 +67,9 @@ class DiffusionPolicyConfig(DiffusionConfig):
         "large": {"down_dims": (512, 1024, 2048)},
         "delta": {"action_frame": "gripper"},  # the paper's Appendix G row: chunks relative to the gripper
         "tiny": _TINY,
-        # CPU-scale learning: tiny's sizes, 48 px frames cropped to 44 (as isp_so2 small), the clean chunk as the target (on 5 lift demos,
-        # 1,500 steps: open-loop position error 52 mm -> 10 mm, gripper sign 73% -> 99%)
-        "small": {**_TINY, "image_shape": (3, 44, 44), "prediction_type": "sample"},
+        # CPU-scale learning: tiny's sizes, whole 48 px frames (no crop, as isp_so2 small), the clean chunk as the target (on 5
+        # lift demos, 1,500 steps: open-loop position error 52 mm -> 10 mm, gripper sign 73% -> 99%)
+        "small": {**_TINY, "image_shape": (3, 48, 48), "prediction_type": "sample"},
     }
 
     resnet_width: int = 64

@@ -112,9 +112,13 @@ _TINY: dict[str, Any] = {
 #: U-Net channels, and the three changes that made small denoisers fit their demos (measured on 5
 #: lift demos, 1,500 steps: open-loop position error 220 mm -> 24 mm at the tiny size, gripper sign
 #: 50% -> 99%): the clean chunk as the target, the chunk relative to the current pose, and the
-#: local-frame pass-through. H-equivariance stays exact.
+#: local-frame pass-through. H-equivariance stays exact. Its input is the whole 48x48 frame, not a
+#: random 44x44 crop: from a wrist camera the crop moves where the object appears, i.e. where the
+#: policy must go (about 1 cm per pixel at the start of a lift); the quick start went from 56% to
+#: 76% success on 50 held-out episodes without it.
 _SMALL: dict[str, Any] = {
     **_TINY,
+    "image_shape": (3, 48, 48),
     "sphere_channels": (16, 16, 16),
     "obs_channels": 16,
     "action_channels": 16,

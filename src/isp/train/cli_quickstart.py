@@ -1,7 +1,7 @@
 """``isp quickstart``: demos -> a tiny ISP policy trained on the CPU -> evaluation -> report.
 
 Nothing is downloaded: the scripted expert of the ``lift`` task writes 50 demonstrations
-(seeds 0-49, 48x48 eye-in-hand images, cropped to 44x44 as the paper crops 84 to 76), ISP-SO(2)
+(seeds 0-49, 48x48 eye-in-hand images, used whole: no random crop), ISP-SO(2)
 (``isp_so2``, preset ``small``: the full ISP network at CPU widths, predicting the clean chunk
 relative to the current pose; with 8 group elements and one observation step it is cheaper to
 train than ISP-SO(3), which has 60 and two) trains for a fixed time budget without the rotation
@@ -56,6 +56,7 @@ def quickstart_overrides(minutes: float, episodes: int, workers: int) -> dict[st
         "train.eval_videos": "2",
         "train.eval_horizon": "120",
         "train.log_every": "5",
+        "train.action_error_every": "2",  # the report's action-error curve (about 5 s a point)
         "data.val_fraction": "0.1",
         "data.rotation_augmentation": "false",
         "policy.num_inference_steps": "8",
