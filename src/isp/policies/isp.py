@@ -115,7 +115,7 @@ _TINY: dict[str, Any] = {
 #: local-frame pass-through. H-equivariance stays exact. Its input is the whole 48x48 frame, not a
 #: random 44x44 crop: from a wrist camera the crop moves where the object appears, i.e. where the
 #: policy must go (about 1 cm per pixel at the start of a lift); the quick start went from 56% to
-#: 76% success on 50 held-out episodes without it.
+#: 76% success on 50 held-out episodes without it (training seed 0; seeds vary widely).
 _SMALL: dict[str, Any] = {
     **_TINY,
     "image_shape": (3, 48, 48),
