@@ -8,6 +8,7 @@ import torch
 from isp.nn.image_encoder import (
     GROUP_ORDER,
     C8ImageEncoder,
+    FieldNorm,
     InvariantConv,
     LiftingConv,
     RegularConv,
@@ -66,6 +67,7 @@ def test_basis_is_rotated_by_rot90_and_normalised():
         (lambda g: RegularConv(2, 3, 3, padding=1, generator=g), True, True),
         (lambda g: RegularConv(2, 3, 1, bias=False, generator=g), True, True),
         (lambda g: InvariantConv(2, 5, 3, generator=g), True, False),
+        (lambda g: FieldNorm(2), True, True),
     ],
 )
 def test_layers_commute_with_rot90(layer, fields_in, fields_out, generator):
@@ -84,18 +86,63 @@ def test_layers_commute_with_rot90(layer, fields_in, fields_out, generator):
         assert relative(module(x_rot), torch.rot90(roll_fields(y, 3), 1, (-2, -1))) > 1e-2
 
 
+@pytest.mark.parametrize("field_norm", [False, True])
 @pytest.mark.parametrize("size", [44, 46])  # 46 takes the odd-size pooling path (42 -> 21 -> 11 -> 6)
-def test_encoder_is_exactly_rot90_equivariant(size, generator):
-    encoder = C8ImageEncoder(TINY, out_channels=6, generator=generator).double()
+def test_encoder_is_exactly_rot90_equivariant(size, field_norm, generator):
+    encoder = C8ImageEncoder(TINY, out_channels=6, generator=generator, field_norm=field_norm).double()
+    for module in encoder.modules():  # trained-looking norms: per-field scales and shifts not 1 and 0
+        if isinstance(module, FieldNorm):
+            module.weight.data.uniform_(0.5, 1.5, generator=generator)
+            module.bias.data.normal_(0.0, 0.3, generator=generator)
     image = torch.rand(2, 3, size, size, generator=generator, dtype=torch.float64)
     out = encoder(image)
     assert out.shape == (2, 6, C8ImageEncoder.output_size(size), C8ImageEncoder.output_size(size))
     assert out.abs().sum() > 0
     errors = [relative(encoder(torch.rot90(image, k, (-2, -1))), torch.rot90(out, k, (-2, -1))) for k in range(4)]
-    print(f"\nC8 encoder, image {size}x{size}, rot90 k=0..3 relative error: {['%.1e' % e for e in errors]}")
+    print(f"\nC8 encoder (field_norm={field_norm}), image {size}x{size}, rot90 k=0..3 relative error: "
+          f"{['%.1e' % e for e in errors]}")
     assert max(errors) <= 1e-10
     # a test that can fail: the output is not invariant to rotation without the spatial turn
     assert relative(encoder(torch.rot90(image, 1, (-2, -1))), out) > 1e-3
+
+
+def test_field_norm_normalises_each_field_over_its_channels_and_pixels(generator):
+    norm = FieldNorm(3).double()
+    x = 5.0 + 2.0 * torch.randn(2, 24, 6, 6, generator=generator, dtype=torch.float64)
+    fields = norm(x).view(2, 3, -1)
+    assert torch.allclose(fields.mean(-1), torch.zeros(2, 3, dtype=torch.float64), atol=1e-12)
+    assert torch.allclose(fields.var(-1, unbiased=False), torch.ones(2, 3, dtype=torch.float64), atol=1e-4)
+    norm.weight.data = torch.tensor([1.0, 2.0, 3.0], dtype=torch.float64)
+    norm.bias.data = torch.tensor([0.0, -1.0, 1.0], dtype=torch.float64)
+    fields = norm(x).view(2, 3, -1)
+    assert torch.allclose(fields.mean(-1), norm.bias.data.expand(2, 3), atol=1e-12)
+    assert torch.allclose(fields.std(-1, unbiased=False), norm.weight.data.expand(2, 3), atol=1e-4)
+
+
+def _live_fraction(out: torch.Tensor) -> torch.Tensor:
+    """(B, C, s, s) ReLU outputs -> per channel, the fraction of (sample, cell) entries above zero."""
+    return (out > 0).double().mean((0, 2, 3))
+
+
+def test_field_norm_keeps_the_narrow_encoders_outputs_alive():
+    """Bright, low-contrast images (like a wrist camera over a table) through a 2-field encoder: without
+    the norm, most of the 8 invariant outputs take one sign for every input (dead behind the ReLU or
+    linear); with it, every output is positive on some inputs and zero on others, at every seed."""
+    g = torch.Generator().manual_seed(7)
+    images = (0.85 + 0.1 * torch.randn(32, 3, 48, 48, generator=g)).clamp(0, 1)
+    images += 0.15 * torch.cat([smooth_image(48, 0.3 * k, seed=k) for k in range(32)])
+    stuck = {}
+    for field_norm in (False, True):
+        stuck[field_norm] = []
+        for seed in range(4):
+            torch.manual_seed(seed)
+            encoder = C8ImageEncoder((2, 2, 2, 2, 2), out_channels=8, field_norm=field_norm)
+            with torch.no_grad():
+                live = _live_fraction(encoder(images))
+            stuck[field_norm].append(int(((live < 0.05) | (live > 0.95)).sum()))
+    print(f"\noutputs of 8 stuck at one sign, seeds 0-3: without FieldNorm {stuck[False]}, with {stuck[True]}")
+    assert max(stuck[True]) == 0
+    assert sum(stuck[False]) >= 8
 
 
 def test_45_degree_error_is_reported(generator):

@@ -22,7 +22,9 @@ up to floating-point summation order. 45-degree turns are only approximate (a pi
 * regular -> trivial (invariant): ``K_j(y) = psi(r^-j y)``, summed over j.
 
 Biases are one per regular field (constant over its 8 channels). ReLU and max-pooling act pointwise,
-which keeps regular fields equivariant. No normalisation layers (as the published encoder).
+which keeps regular fields equivariant. The published encoder has no normalisation layers;
+``field_norm=True`` adds a :class:`FieldNorm` (GroupNorm with one group per field) before every ReLU
+of the trunk and before the invariant head, which keeps narrow encoders alive (see :class:`FieldNorm`).
 
 Architecture (published sizes, ``channels=(16, 16, 32, 64, 128)`` regular fields, 1024 outputs):
 lifting 5x5 conv (no padding) -> ReLU -> [2 residual blocks of 3x3 convs (padding 1)] x 4 stages
@@ -154,12 +156,12 @@ class LiftingConv(_C8Conv):
     ``K[(o, i), c] = sum_b weight[o, c, b] basis[i, b]``.
     """
 
-    def __init__(self, in_channels: int, out_fields: int, kernel_size: int, padding: int = 0,
+    def __init__(self, in_channels: int, out_fields: int, kernel_size: int, padding: int = 0, bias: bool = True,
                  generator: torch.Generator | None = None) -> None:
         basis = steerable_basis(kernel_size)  # (i, b, k, k)
         n_basis = basis.shape[1]
         super().__init__((out_fields, in_channels, n_basis), basis.transpose(0, 1).flatten(1), n_basis, padding,
-                         in_channels, out_fields, generator)
+                         in_channels, out_fields if bias else None, generator)
         self.kernel_size = kernel_size
         self._rescale_to_he()
 
@@ -220,20 +222,52 @@ class InvariantConv(_C8Conv):
 RESIDUAL_GAIN = 0.25
 
 
-class ResidualBlock(nn.Module):
-    """``relu(conv3x3(relu(conv3x3(x))) + skip(x))``; skip is identity or a 1x1 regular conv (no bias)."""
+class FieldNorm(nn.Module):
+    """Group normalisation with one group per regular field and a per-field affine map:
+    ``y_(f, j)(x) = w_f (x_(f, j)(x) - mu_f) / sqrt(var_f + eps) + b_f``, mu_f and var_f over the
+    field's 8 channels and all pixels of one sample. Rotating the image (rot90) and rolling a field's
+    channels leave mu_f and var_f unchanged, so the layer is exactly equivariant.
 
-    def __init__(self, in_fields: int, out_fields: int, generator: torch.Generator | None = None) -> None:
+    Why: without it, every channel of a field sees the same weights (permuted) and so the same mean
+    offset, which for narrow fields fixes the sign of the whole field. In the 2-field encoder of the
+    ``small`` presets, at initialisation on lift images, most fields were then either never positive
+    (dead: no gradient through their ReLU) or always positive (linear), and 4 of the 8 invariant outputs
+    were dead, a different set at every seed (``benchmarks/activation_stats.py``).
+    """
+
+    def __init__(self, fields: int, gain: float = 1.0, eps: float = 1e-5) -> None:
         super().__init__()
-        self.conv1 = RegularConv(in_fields, out_fields, 3, padding=1, generator=generator)
-        # the residual branch starts small (gain RESIDUAL_GAIN), so the 8 blocks without normalisation
-        # layers keep the signal scale about constant at initialisation
-        self.conv2 = RegularConv(out_fields, out_fields, 3, padding=1, generator=generator, gain=RESIDUAL_GAIN)
+        self.fields = int(fields)
+        self.eps = eps
+        self.weight = nn.Parameter(torch.full((self.fields,), float(gain)))
+        self.bias = nn.Parameter(torch.zeros(self.fields))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        weight, bias = (t.repeat_interleave(GROUP_ORDER) for t in (self.weight, self.bias))
+        return F.group_norm(x, self.fields, weight, bias, self.eps)
+
+
+class ResidualBlock(nn.Module):
+    """``relu(conv3x3(relu(conv3x3(x))) + skip(x))``; skip is identity or a 1x1 regular conv (no bias).
+    With ``field_norm``, a :class:`FieldNorm` follows each 3x3 conv (which then has no bias):
+    ``relu(n2(conv2(relu(n1(conv1(x))))) + skip(x))``."""
+
+    def __init__(self, in_fields: int, out_fields: int, generator: torch.Generator | None = None,
+                 field_norm: bool = False) -> None:
+        super().__init__()
+        bias = not field_norm
+        self.conv1 = RegularConv(in_fields, out_fields, 3, padding=1, bias=bias, generator=generator)
+        # the residual branch starts small (gain RESIDUAL_GAIN), so the 8 blocks keep the signal scale
+        # about constant at initialisation (with field_norm, the second norm's weight carries the gain)
+        self.conv2 = RegularConv(out_fields, out_fields, 3, padding=1, bias=bias, generator=generator,
+                                 gain=1.0 if field_norm else RESIDUAL_GAIN)
+        self.norm1 = FieldNorm(out_fields) if field_norm else nn.Identity()
+        self.norm2 = FieldNorm(out_fields, RESIDUAL_GAIN) if field_norm else nn.Identity()
         self.skip = None if in_fields == out_fields else RegularConv(in_fields, out_fields, 1, bias=False,
                                                                     generator=generator)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        out = self.conv2(F.relu(self.conv1(x)))
+        out = self.norm2(self.conv2(F.relu(self.norm1(self.conv1(x)))))
         return F.relu(out + (x if self.skip is None else self.skip(x)))
 
 
@@ -256,22 +290,28 @@ class C8ImageEncoder(nn.Module):
         out_channels: invariant output channels.
         in_channels: image channels (3 for RGB).
         generator: seeds the weight initialisation.
+        field_norm: a :class:`FieldNorm` before every ReLU of the trunk and before the head (not in the
+            published encoder).
     """
 
     def __init__(self, channels: Sequence[int] = (16, 16, 32, 64, 128), out_channels: int = 1024,
-                 in_channels: int = 3, generator: torch.Generator | None = None) -> None:
+                 in_channels: int = 3, generator: torch.Generator | None = None, field_norm: bool = False) -> None:
         super().__init__()
         channels = tuple(int(c) for c in channels)
         if len(channels) != 5 or min(channels) < 1:
             raise ValueError(f"channels must be 5 positive field counts (lifting + 4 stages), got {channels}")
         self.channels = channels
         self.out_channels = int(out_channels)
-        self.lift = LiftingConv(in_channels, channels[0], 5, generator=generator)
+        self.lift = LiftingConv(in_channels, channels[0], 5, bias=not field_norm, generator=generator)
+        self.lift_norm = FieldNorm(channels[0]) if field_norm else nn.Identity()
         self.stages = nn.ModuleList(
-            nn.Sequential(ResidualBlock(channels[s], channels[s + 1], generator),
-                          ResidualBlock(channels[s + 1], channels[s + 1], generator))
+            nn.Sequential(ResidualBlock(channels[s], channels[s + 1], generator, field_norm),
+                          ResidualBlock(channels[s + 1], channels[s + 1], generator, field_norm))
             for s in range(4)
         )
+        # the trunk's output is a sum of ReLUs (all positive): centring it keeps the head's outputs from
+        # sharing one sign per channel (half of them dead behind the final ReLU)
+        self.head_norm = FieldNorm(channels[4]) if field_norm else nn.Identity()
         self.head = InvariantConv(channels[4], self.out_channels, 3, generator=generator)
 
     @staticmethod
@@ -284,17 +324,25 @@ class C8ImageEncoder(nn.Module):
 
     def forward(self, image: torch.Tensor) -> torch.Tensor:
         """(B, C_in, S, S) -> (B, out_channels, output_size(S), output_size(S))."""
+        return self.activations(image)["head"]
+
+    def activations(self, image: torch.Tensor) -> dict[str, torch.Tensor]:
+        """The output of every ReLU, in order: ``lift``, ``stage{s}.block{b}`` (before pooling) and
+        ``head`` (the encoder's output); what ``benchmarks/activation_stats.py`` inspects."""
         if image.ndim != 4 or image.shape[-1] != image.shape[-2]:
             raise ValueError(f"C8ImageEncoder: expected square images (B, C, S, S), got {tuple(image.shape)}")
         if self.output_size(image.shape[-1]) < 1:
             raise ValueError(f"C8ImageEncoder: image side {image.shape[-1]} is too small (need >= 28)")
-        x = F.relu(self.lift(image))
+        x = F.relu(self.lift_norm(self.lift(image)))
+        out = {"lift": x}
         for index, stage in enumerate(self.stages):
-            x = stage(x)
+            for b, block in enumerate(stage):
+                x = out[f"stage{index}.block{b}"] = block(x)
             if index < 3:
                 x = _pool(x)
-        return F.relu(self.head(x))
+        out["head"] = F.relu(self.head(self.head_norm(x)))
+        return out
 
 
-__all__ = ["GROUP_ORDER", "steerable_basis", "LiftingConv", "RegularConv", "InvariantConv", "ResidualBlock",
+__all__ = ["GROUP_ORDER", "steerable_basis", "LiftingConv", "RegularConv", "InvariantConv", "FieldNorm", "ResidualBlock",
            "C8ImageEncoder"]

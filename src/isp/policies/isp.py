@@ -152,6 +152,8 @@ class IspConfig(DiffusionConfig):
         lmax: band limit of every spherical and SO(3) signal.
         encoder_channels: regular C8 fields of the CNN's lifting layer and 4 stages.
         encoder_out_channels: invariant CNN channels (= sphere signal channels).
+        encoder_field_norm: a per-field GroupNorm before every ReLU of the C8 CNN (off in the paper;
+            see :class:`isp.nn.image_encoder.FieldNorm`).
         sphere_nside: HEALPix resolution of the projection hemisphere (8: 400 points).
         projection_sigma: width of the projection's Gaussian initialisation.
         sphere_channels: output channels of the S2 conv and the two SO(3) convs of the image branch.
@@ -195,6 +197,7 @@ class IspConfig(DiffusionConfig):
     lmax: int = 6
     encoder_channels: tuple[int, ...] = (16, 16, 32, 64, 128)
     encoder_out_channels: int = 1024
+    encoder_field_norm: bool = False
     sphere_nside: int = 8
     projection_sigma: float = 0.2
     sphere_channels: tuple[int, ...] = (64, 64, 128)
@@ -339,7 +342,8 @@ class IspPolicy(DiffusionPolicyBase):
         if c.sphere:
             if c.image_encoder == "c8":
                 self.sphere_encoder = ImageToSphereEncoder(
-                    c.image_shape, c.encoder_channels, c.encoder_out_channels, c.sphere_nside, L, c.projection_sigma
+                    c.image_shape, c.encoder_channels, c.encoder_out_channels, c.sphere_nside, L, c.projection_sigma,
+                    field_norm=c.encoder_field_norm,
                 )
             else:
                 self.sphere_encoder = ResNetSphereEncoder(
@@ -352,7 +356,8 @@ class IspPolicy(DiffusionPolicyBase):
             )
         else:
             if c.image_encoder == "c8":
-                cnn = C8ImageEncoder(c.encoder_channels, c.encoder_out_channels, in_channels=c.image_shape[0])
+                cnn = C8ImageEncoder(c.encoder_channels, c.encoder_out_channels, in_channels=c.image_shape[0],
+                                     field_norm=c.encoder_field_norm)
             else:
                 cnn = ResNetFeatureMap(c.image_shape, c.encoder_out_channels, c.resnet_width)
             map_size = C8ImageEncoder.output_size(c.image_shape[1])
