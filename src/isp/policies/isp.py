@@ -115,14 +115,13 @@ _TINY: dict[str, Any] = {
 #: local-frame pass-through. H-equivariance stays exact. Its input is the whole 48x48 frame, not a
 #: random 44x44 crop: from a wrist camera the crop moves where the object appears, i.e. where the
 #: policy must go (about 1 cm per pixel at the start of a lift); the quick start went from 56% to
-#: 76% success on 50 held-out episodes without it (training seed 0; seeds vary widely). The 2-field
-#: encoder gets a per-field GroupNorm (``encoder_field_norm``): without it most of its fields are
-#: dead or linear on lift images and 4 of its 8 outputs are dead at initialisation, a different set
-#: per seed (``benchmarks/activation_stats.py``).
+#: 76% success on 50 held-out episodes without it (training seed 0; seeds vary widely). Most of the
+#: 2-field encoder's fields are dead or linear on lift images at initialisation
+#: (``benchmarks/activation_stats.py``); ``encoder_field_norm=true`` fixes that, but it is off here:
+#: with it the quick start's seed 0 scored 20% instead of 76% (README, "Learning at CPU scale").
 _SMALL: dict[str, Any] = {
     **_TINY,
     "image_shape": (3, 48, 48),
-    "encoder_field_norm": True,
     "sphere_channels": (16, 16, 16),
     "obs_channels": 16,
     "action_channels": 16,

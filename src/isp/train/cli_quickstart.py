@@ -4,9 +4,8 @@ Nothing is downloaded: the scripted expert of the ``lift`` task writes 50 demons
 (seeds 0-49, 48x48 eye-in-hand images, used whole: no random crop), ISP-SO(2)
 (``isp_so2``, preset ``small``: the full ISP network at CPU widths, predicting the clean chunk
 relative to the current pose; with 8 group elements and one observation step it is cheaper to
-train than ISP-SO(3), which has 60 and two) trains for 1,200 steps on a cosine schedule, or until
-the time budget runs out if that comes first, without the rotation augmentation (a CPU budget is
-spent on fitting the demos), and the EMA policy is evaluated on 50
+train than ISP-SO(3), which has 60 and two) trains for a fixed time budget without the rotation
+augmentation (a CPU budget is spent on fitting the demos), and the EMA policy is evaluated on 50
 held-out seeded episodes of 120 steps (seeds 100000-100049) in 2 simulator workers. Each stage prints what it
 does and how long it took. On a 2-core machine it takes about 14 minutes (``--minutes`` sets
 the training budget).
@@ -27,15 +26,12 @@ TASK = "lift"
 POLICY = "isp_so2"
 PRESET = "small"
 IMAGE_SIZE = 48
-#: optimiser steps of the cosine schedule: about the 8 minutes of a 2-core CPU
-STEPS = 1200
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", default="runs/quickstart", help="output directory (default runs/quickstart)")
     parser.add_argument("--demos", type=int, default=50, help="scripted-expert demos to generate (default 50)")
-    parser.add_argument("--minutes", type=float, default=8.0,
-                        help=f"training time budget in minutes (default 8); training ends at {STEPS} steps if that comes first")
+    parser.add_argument("--minutes", type=float, default=8.0, help="training time budget in minutes (default 8)")
     parser.add_argument("--episodes", type=int, default=50, help="evaluation episodes (default 50)")
     parser.add_argument("--workers", type=int, default=2, help="simulator worker processes (default 2)")
     parser.add_argument("--seed", type=int, default=0, help="training seed: initialisation, data order (default 0)")
@@ -43,16 +39,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def quickstart_overrides(minutes: float, episodes: int, workers: int) -> dict[str, str]:
-    """The CPU run: lr 1e-3 after a short warm-up, cosine to zero at :data:`STEPS` steps (a slower
-    machine stops at the time limit first, with the lr nearly decayed), no rotation augmentation,
-    evaluation only at the end, 8 DDIM steps per prediction."""
+    """The CPU run: constant lr after a short warm-up (the step count depends on the machine), no
+    rotation augmentation, evaluation only at the end, 8 DDIM steps per prediction."""
     return {
         "train.batch_size": "32",
         "train.lr": "1e-3",
-        "train.lr_scheduler": "cosine",
+        "train.lr_scheduler": "constant_with_warmup",
         "train.lr_warmup_steps": "30",
         "train.epochs": "1000",
-        "train.max_steps": str(STEPS),
         "train.time_limit_min": str(minutes),
         "train.num_workers": "0",
         "train.checkpoint_every": "5",

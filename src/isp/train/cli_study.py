@@ -1,0 +1,62 @@
+"""``isp study``: a grid of method x task x demos x seed under one budget (see :mod:`isp.train.study`).
+
+    isp study --out runs/study --methods diffusion_policy isp_so2 isp_so3 --tasks lift stack_d1 \\
+        --demos 20 50 --seeds 0 1 2 --steps 2000 [--preset small] [train.lr=1e-3 ...]
+    isp study --out runs/paper --spec configs/paper_protocol.json     # a grid from a file
+
+Re-run the same command to continue a stopped study: finished cells are skipped.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--out", required=True, help="study directory (created; a re-run continues it)")
+    parser.add_argument("--spec", default=None, help="a study.json-style file with the grid (the grid options are then not given)")
+    parser.add_argument("--methods", nargs="+", metavar="POLICY[:PRESET]",
+                        help="policies, each with an optional preset (default: --preset; 'paper' = the paper's sizes)")
+    parser.add_argument("--tasks", nargs="+", help="simulator tasks (demos are generated)")
+    parser.add_argument("--demos", nargs="+", type=int, help="demo counts")
+    parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2], help="training seeds (default 0 1 2)")
+    parser.add_argument("--preset", default="small", help="preset of the methods that name none (default small)")
+    budget = parser.add_mutually_exclusive_group()
+    budget.add_argument("--steps", type=int, help="optimiser steps per cell")
+    budget.add_argument("--minutes", type=float, help="training wall minutes per cell (default, with --steps "
+                        "absent too: the paper's 60000 / demos epochs)")
+    parser.add_argument("--image-size", type=int, default=48, help="demo image side in pixels (default 48)")
+    parser.add_argument("--eval-every", type=int, default=None, help="epochs between evaluations (default 1000 / demos)")
+    parser.add_argument("--episodes", type=int, default=50, help="evaluation episodes (default 50, fixed seeds)")
+    parser.add_argument("--eval-horizon", type=int, default=None, help="steps per evaluation episode (default: the task's)")
+    parser.add_argument("--workers", type=int, default=2, help="simulator workers for demos and evaluation (default 2)")
+    parser.add_argument("--device", default="cpu", help="torch device (default cpu)")
+    parser.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="config overrides for every cell")
+
+
+def run(args: argparse.Namespace) -> int:
+    import json
+
+    from isp.errors import ConfigError
+    from isp.policies.config import parse_overrides
+    from isp.train.study import StudySpec, run_study
+
+    if args.spec is not None:
+        if args.methods or args.tasks or args.demos:
+            raise ConfigError("--spec gives the grid: leave out --methods, --tasks and --demos")
+        payload = json.loads(open(args.spec).read())
+        payload = {k: v for k, v in payload.items() if not k.startswith("_")}  # "_comment" keys
+        payload["overrides"] = {**payload.get("overrides", {}), **parse_overrides(args.overrides)}
+        payload.update(workers=args.workers, device=args.device)
+        run_study(StudySpec.from_dict(payload), args.out)
+        return 0
+    if not (args.methods and args.tasks and args.demos):
+        raise ConfigError("isp study needs --methods, --tasks and --demos (or --spec FILE)")
+    spec = StudySpec(
+        methods=tuple(args.methods), tasks=tuple(args.tasks), demos=tuple(args.demos), seeds=tuple(args.seeds),
+        preset=args.preset, image_size=args.image_size, steps=args.steps, minutes=args.minutes,
+        eval_every=args.eval_every, episodes=args.episodes, eval_horizon=args.eval_horizon,
+        workers=args.workers, device=args.device, overrides=parse_overrides(args.overrides),
+    )
+    run_study(spec, args.out)
+    return 0

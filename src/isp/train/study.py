@@ -1,0 +1,245 @@
+"""A learning study: a grid of method x task x demos x seed, each cell a normal training run.
+
+```
+OUT/
+  study.json                 the StudySpec (a re-run must match it, except workers and device)
+  data/<task>_<S>px.hdf5     scripted-expert demos per task, max(demos) of them (cells use the first N)
+  cells/<cell>/              an ``isp train`` run directory per cell (+ study_cell.json once it is done)
+  results.jsonl, results.md  one record per finished cell; the table of max-over-training success
+  success_vs_demos.png, success_vs_time.png
+```
+
+Every cell trains under the same budget: a step count (``steps``), a wall time (``minutes``) or,
+with neither, the paper's 60000 / demos epochs (``train.epochs`` unset); each cell is evaluated in simulation every ``eval_every`` epochs (None: the paper's 1000 / demos) on the
+same ``episodes`` fixed seeds (100000, 100001, ...). The study's figure per cell is the maximum
+success over those evaluations, as in the paper. Stopping the study at any moment is safe: a
+re-run skips finished cells, resumes a cell from its last checkpoint (a wall-time cell with what is
+left of its budget) and restarts a cell that was stopped before its first checkpoint.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import shutil
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+from isp.atomic import atomic_write_text, read_json
+from isp.errors import ConfigError
+from isp.train.metrics import read_metrics
+
+SPEC_FILE = "study.json"
+CELL_DONE = "study_cell.json"
+RESULTS = "results.jsonl"
+EVAL_SEED = 100_000
+#: the preset name that stands for a policy's defaults (the paper's sizes)
+PAPER = "paper"
+#: keys of the spec that may change between sessions of one study
+RUNTIME_FIELDS = ("workers", "device")
+
+
+@dataclass(frozen=True)
+class StudySpec:
+    """The grid and the budget of a study.
+
+    methods: ``policy`` or ``policy:preset`` names (``preset`` when no preset is named); the preset
+        ``paper`` (or ``preset=None``) is the policy's defaults, the paper's sizes.
+    steps / minutes: the training budget of every cell: optimiser steps or wall minutes (at most one;
+        neither = the paper's epoch count, 60000 / demos).
+    overrides: ``KEY=VALUE`` config overrides for every cell (``train.lr``, ``policy.lmax``, ...).
+    """
+
+    methods: tuple[str, ...]
+    tasks: tuple[str, ...]
+    demos: tuple[int, ...]
+    seeds: tuple[int, ...] = (0, 1, 2)
+    preset: str | None = "small"
+    image_size: int = 48
+    steps: int | None = None
+    minutes: float | None = None
+    eval_every: int | None = None
+    episodes: int = 50
+    eval_horizon: int | None = None
+    workers: int = 2
+    device: str = "cpu"
+    overrides: dict[str, str] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if not (self.methods and self.tasks and self.demos and self.seeds):
+            raise ConfigError("a study needs at least one method, task, demo count and seed")
+        if self.steps is not None and self.minutes is not None:
+            raise ConfigError("give the study's budget as at most one of steps and minutes")
+        if (self.steps is not None and self.steps < 1) or (self.minutes is not None and not self.minutes > 0):
+            raise ConfigError(f"the budget must be positive, got steps={self.steps}, minutes={self.minutes}")
+        if min(self.demos) < 2:
+            raise ConfigError(f"every demo count must be >= 2 (one demo is held out for validation), got {self.demos}")
+        if self.episodes < 1 or self.workers < 1:
+            raise ConfigError("episodes and workers must be at least 1")
+        for key in self.overrides:
+            if key.split(".")[0] not in ("policy", "data", "train"):
+                raise ConfigError(f"study override {key!r}: expected policy.KEY, data.KEY or train.KEY")
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, payload: dict[str, Any]) -> "StudySpec":
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(payload) - known)
+        if unknown:
+            raise ConfigError(f"{SPEC_FILE}: unknown key(s) {unknown}")
+        values = {k: tuple(v) if isinstance(v, list) else v for k, v in payload.items()}
+        return cls(**values)
+
+    def differences(self, other: "StudySpec") -> list[str]:
+        mine, theirs = self.to_dict(), other.to_dict()
+        return [f"{k}: {mine[k]!r} -> {theirs[k]!r}" for k in mine if k not in RUNTIME_FIELDS and mine[k] != theirs[k]]
+
+
+@dataclass(frozen=True)
+class Cell:
+    task: str
+    demos: int
+    policy: str
+    preset: str | None
+    seed: int
+
+    @property
+    def method(self) -> str:
+        return f"{self.policy}:{self.preset or PAPER}"
+
+    @property
+    def name(self) -> str:
+        return f"{self.task}-{self.demos}d-{self.method.replace(':', '-')}-s{self.seed}"
+
+
+def cells(spec: StudySpec) -> list[Cell]:
+    """Every cell, task-major (one task's data serves a block of cells), then demos, method, seed."""
+    out = []
+    for task in spec.tasks:
+        for demos in spec.demos:
+            for method in spec.methods:
+                policy, _, preset = method.partition(":")
+                preset = preset or spec.preset
+                for seed in spec.seeds:
+                    out.append(Cell(task, demos, policy, None if preset == PAPER else preset, seed))
+    return out
+
+
+def dataset_path(out: Path, spec: StudySpec, task: str) -> Path:
+    return out / "data" / f"{task}_{spec.image_size}px.hdf5"
+
+
+def cell_overrides(spec: StudySpec, cell: Cell, minutes_left: float | None) -> dict[str, str]:
+    """The cell's config overrides: seed, budget, evaluation; the study's own overrides on top."""
+    over = {
+        "train.seed": str(cell.seed),
+        "train.device": spec.device,
+        "train.progress": "false",
+        "train.n_eval_episodes": str(spec.episodes),
+        "train.eval_seed": str(EVAL_SEED),
+        "train.eval_workers": str(spec.workers),
+    }
+    if spec.eval_every is not None:
+        over["train.rollout_every"] = str(spec.eval_every)
+    if spec.eval_horizon is not None:
+        over["train.eval_horizon"] = str(spec.eval_horizon)
+    if spec.steps is not None:
+        over.update({"train.max_steps": str(spec.steps), "train.epochs": "1000000"})
+    elif minutes_left is not None:
+        over.update({"train.time_limit_min": f"{minutes_left:.4f}", "train.epochs": "1000000"})
+    over.update(spec.overrides)
+    return over
+
+
+def _latest_state(run_dir: Path) -> dict[str, Any] | None:
+    path = run_dir / "checkpoints" / "latest" / "training_state.json"
+    return read_json(path, ConfigError)["state"] if path.is_file() else None
+
+
+def cell_result(cell: Cell, run_dir: Path) -> dict[str, Any]:
+    """The study record of a finished cell, from its ``metrics.jsonl``: max-over-training success
+    (and when it came), the last evaluation, the wall time and the final open-loop action error."""
+    records = read_metrics(run_dir)
+    evals = [r for r in records if r.get("kind") == "eval"]
+    errors = [r for r in records if r.get("kind") == "action_error"]
+    best = max(evals, key=lambda r: r["eval/success_rate"], default=None)
+    return {
+        "cell": cell.name, "task": cell.task, "demos": cell.demos, "method": cell.method, "seed": cell.seed,
+        "steps": max((r.get("step", 0) for r in records), default=0),
+        "wall_s": round(max((r.get("time", 0.0) for r in records), default=0.0), 1),
+        "best_success": None if best is None else best["eval/success_rate"],
+        "best_step": None if best is None else best["step"],
+        "final_success": evals[-1]["eval/success_rate"] if evals else None,
+        "evals": [[round(r["time"], 1), r["step"], r["eval/success_rate"]] for r in evals],
+        "val_pos_err_mm": errors[-1].get("val/pos_err_mm") if errors else None,
+    }
+
+
+def _check_spec(out: Path, spec: StudySpec) -> None:
+    path = out / SPEC_FILE
+    if path.is_file():
+        old = StudySpec.from_dict(read_json(path, ConfigError))
+        diffs = old.differences(spec)
+        if diffs:
+            raise ConfigError(f"{out} holds another study ({'; '.join(diffs[:4])}); choose another --out")
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(path, json.dumps(spec.to_dict(), indent=1))
+
+
+def _train_cell(spec: StudySpec, cell: Cell, dataset: Path, run_dir: Path) -> None:
+    """Train, resume or restart one cell, then mark it done."""
+    from isp.train.config import build_run_config
+    from isp.train.trainer import train
+
+    state = _latest_state(run_dir)
+    if run_dir.exists() and state is None:
+        shutil.rmtree(run_dir)  # stopped before its first checkpoint: nothing to keep
+    minutes_left = None
+    if spec.minutes is not None:
+        minutes_left = spec.minutes - (state["elapsed_s"] / 60 if state else 0.0)
+    if state is None or not (state.get("finished") or (minutes_left is not None and minutes_left <= 0)):
+        config = build_run_config(cell.policy, dataset, n_demos=cell.demos, preset=cell.preset,
+                                  overrides=cell_overrides(spec, cell, minutes_left))
+        train(config, run_dir, resume=state is not None, echo=lambda message: None)
+    atomic_write_text(run_dir / CELL_DONE, json.dumps({"done": True, "cell": cell.name}))
+
+
+def run_study(spec: StudySpec, out: str | Path, echo: Callable[[str], None] = print) -> list[dict[str, Any]]:
+    """Run (or continue) the study in ``out``; returns the records of all cells and writes the
+    results, the table and the plots (:mod:`isp.train.study_report`)."""
+    from isp.sim.generate import generate
+    from isp.train.study_report import write_study_report
+
+    out = Path(out)
+    _check_spec(out, spec)
+    grid = cells(spec)
+    results: list[dict[str, Any]] = []
+    trained_s: list[float] = []
+    started = time.perf_counter()
+    for index, cell in enumerate(grid, 1):
+        run_dir = out / "cells" / cell.name
+        if not (run_dir / CELL_DONE).is_file():
+            dataset = dataset_path(out, spec, cell.task)
+            left = sum(not (out / "cells" / c.name / CELL_DONE).is_file() for c in grid[index - 1:])
+            eta = f"ETA {format_minutes(left * sum(trained_s) / len(trained_s))}" if trained_s else (
+                f"ETA {format_minutes(left * 60 * spec.minutes)} + evaluations" if spec.minutes else "ETA after this cell")
+            eta += f" ({format_minutes(time.perf_counter() - started)} so far)" if trained_s else ""
+            echo(f"[study] cell {index}/{len(grid)} {cell.name}: {'resuming' if run_dir.exists() else 'training'}; "
+                 f"{left - 1} more to run after it; {eta}")
+            generate(cell.task, max(spec.demos), dataset, workers=spec.workers, image_size=spec.image_size, progress=False)
+            start = time.perf_counter()
+            _train_cell(spec, cell, dataset, run_dir)
+            trained_s.append(time.perf_counter() - start)
+        results.append(cell_result(cell, run_dir))
+        atomic_write_text(out / RESULTS, "".join(json.dumps(r) + "\n" for r in results))
+    write_study_report(out, results)
+    echo(f"[study] {len(grid)} cells done: {out / 'results.md'}")
+    return results
+
+
+def format_minutes(seconds: float) -> str:
+    return f"{seconds / 60:.0f} min" if seconds >= 60 else f"{seconds:.0f} s"

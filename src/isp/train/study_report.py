@@ -1,0 +1,127 @@
+"""The study's table and plots from its cell records (:func:`isp.train.study.cell_result`).
+
+``results.md``: one row per method, one column per task and demo count, each entry the mean and
+the spread (sample standard deviation) over seeds of the max-over-training success, with the seed
+count, plus the mean wall time per cell. ``success_vs_demos.png``: that mean against the demo
+count, one panel per task (both plots only once some cell has been evaluated). ``success_vs_time.png``: every evaluation's success against the cell's
+training wall time, averaged over seeds at each evaluation index, at the largest demo count.
+"""
+
+from __future__ import annotations
+
+import statistics
+from pathlib import Path
+from typing import Any
+
+from isp.atomic import atomic_write_text
+
+
+def _groups(results: list[dict[str, Any]]) -> dict[tuple[str, str, int], list[dict[str, Any]]]:
+    groups: dict[tuple[str, str, int], list[dict[str, Any]]] = {}
+    for record in results:
+        groups.setdefault((record["method"], record["task"], record["demos"]), []).append(record)
+    return groups
+
+
+def summarize(results: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Per (method, task, demos): mean, spread and count over seeds of the best success; mean wall time."""
+    rows = []
+    for (method, task, demos), records in _groups(results).items():
+        best = [r["best_success"] for r in records if r["best_success"] is not None]
+        rows.append({
+            "method": method, "task": task, "demos": demos, "seeds": len(best),
+            "mean": statistics.fmean(best) if best else None,
+            "spread": statistics.stdev(best) if len(best) > 1 else 0.0,
+            "wall_s": statistics.fmean(r["wall_s"] for r in records),
+        })
+    return rows
+
+
+def format_table(rows: list[dict[str, Any]]) -> str:
+    """Markdown: methods down, (task, demos) across; ``mean ± spread (n)`` in percent."""
+    columns = sorted({(r["task"], r["demos"]) for r in rows}, key=lambda c: (c[0], c[1]))
+    methods = list(dict.fromkeys(r["method"] for r in rows))
+    index = {(r["method"], r["task"], r["demos"]): r for r in rows}
+    lines = ["| method | " + " | ".join(f"{t} {d} demos" for t, d in columns) + " | mean over columns | wall time per cell |",
+             "|---|" + "---|" * (len(columns) + 2)]
+    for method in methods:
+        cells, means, walls = [], [], []
+        for column in columns:
+            row = index.get((method, *column))
+            if row is None or row["mean"] is None:
+                cells.append("-")
+                continue
+            cells.append(f"{100 * row['mean']:.0f} ± {100 * row['spread']:.0f} ({row['seeds']})")
+            means.append(row["mean"])
+            walls.append(row["wall_s"])
+        overall = f"{100 * statistics.fmean(means):.1f}" if means else "-"
+        wall = f"{statistics.fmean(walls) / 60:.1f} min" if walls else "-"
+        lines.append(f"| {method} | " + " | ".join(cells) + f" | {overall} | {wall} |")
+    return "\n".join(lines) + "\n"
+
+
+def _plot_vs_demos(rows: list[dict[str, Any]], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    tasks = sorted({r["task"] for r in rows})
+    fig, axes = plt.subplots(1, len(tasks), figsize=(3.2 * len(tasks), 3.0), dpi=100, squeeze=False)
+    for ax, task in zip(axes[0], tasks):
+        for method in dict.fromkeys(r["method"] for r in rows):
+            points = sorted((r["demos"], r["mean"], r["spread"]) for r in rows
+                            if r["task"] == task and r["method"] == method and r["mean"] is not None)
+            if points:
+                demos, mean, spread = zip(*points)
+                ax.errorbar(demos, mean, yerr=spread, marker="o", ms=3, capsize=2, label=method)
+        ax.set_title(task)
+        ax.set_xlabel("demos")
+        ax.set_ylim(-0.03, 1.03)
+        ax.grid(alpha=0.3)
+    axes[0][0].set_ylabel("max success")
+    axes[0][-1].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def _plot_vs_time(results: list[dict[str, Any]], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    tasks = sorted({r["task"] for r in results})
+    fig, axes = plt.subplots(1, len(tasks), figsize=(3.2 * len(tasks), 3.0), dpi=100, squeeze=False)
+    for ax, task in zip(axes[0], tasks):
+        mine = [r for r in results if r["task"] == task]
+        demos = max(r["demos"] for r in mine)
+        for method in dict.fromkeys(r["method"] for r in mine):
+            curves = [r["evals"] for r in mine if r["method"] == method and r["demos"] == demos and r["evals"]]
+            if not curves:
+                continue
+            n = min(len(c) for c in curves)
+            minutes = [statistics.fmean(c[i][0] for c in curves) / 60 for i in range(n)]
+            success = [statistics.fmean(c[i][2] for c in curves) for i in range(n)]
+            ax.plot(minutes, success, marker="o", ms=3, label=method)
+        ax.set_title(f"{task}, {demos} demos")
+        ax.set_xlabel("training wall time (min)")
+        ax.set_ylim(-0.03, 1.03)
+        ax.grid(alpha=0.3)
+    axes[0][0].set_ylabel("success")
+    axes[0][-1].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def write_study_report(out: Path, results: list[dict[str, Any]]) -> None:
+    """``results.md`` and the two plots under ``out``."""
+    rows = summarize(results)
+    text = ("# Study results\n\nMax-over-training success on the fixed evaluation seeds, mean ± spread over "
+            "training seeds (number of seeds), in percent.\n\n" + format_table(rows))
+    atomic_write_text(Path(out) / "results.md", text)
+    if any(r["mean"] is not None for r in rows):  # cells without evaluations have nothing to plot
+        _plot_vs_demos(rows, Path(out) / "success_vs_demos.png")
+        _plot_vs_time(results, Path(out) / "success_vs_time.png")

@@ -1,0 +1,138 @@
+"""``isp study``: the grid runs as normal run directories, a stopped study continues, results tabulate."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from isp.errors import ConfigError
+from isp.train.metrics import read_metrics
+from isp.train.study import CELL_DONE, StudySpec, cell_overrides, cells, run_study
+from isp.train.study_report import format_table, summarize
+
+# two methods x two demo counts, one seed; a few steps and one short evaluation episode per cell
+SPEC = StudySpec(
+    methods=("diffusion_policy:small", "isp_so2"), tasks=("lift",), demos=(2, 3), seeds=(0,), preset="tiny",
+    image_size=48, steps=3, eval_every=1, episodes=1, eval_horizon=8, workers=1,
+    overrides={"train.batch_size": "8", "train.num_workers": "0", "train.action_error_every": "1",
+               "data.rotation_augmentation": "false"},
+)
+
+
+class Stop(Exception):
+    pass
+
+
+def test_cells_are_named_and_ordered():
+    grid = cells(SPEC)
+    assert [c.name for c in grid] == ["lift-2d-diffusion_policy-small-s0", "lift-2d-isp_so2-tiny-s0",
+                                      "lift-3d-diffusion_policy-small-s0", "lift-3d-isp_so2-tiny-s0"]
+    with pytest.raises(ConfigError, match="at most one of steps and minutes"):
+        StudySpec(methods=("isp_so2",), tasks=("lift",), demos=(2,), steps=10, minutes=1.0)
+    with pytest.raises(ConfigError, match="policy.KEY"):
+        StudySpec(methods=("isp_so2",), tasks=("lift",), demos=(2,), steps=1, overrides={"lr": "1"})
+
+
+@pytest.mark.slow
+def test_study_runs_stops_and_continues(tmp_path):
+    out = tmp_path / "study"
+    messages: list[str] = []
+
+    def stop_at_third_cell(message: str) -> None:
+        messages.append(message)
+        if "cell 3/4" in message:
+            raise Stop
+
+    with pytest.raises(Stop):
+        run_study(SPEC, out, echo=stop_at_third_cell)
+    first = {c.name: read_metrics(out / "cells" / c.name) for c in cells(SPEC)[:2]}
+    assert all((out / "cells" / name / CELL_DONE).is_file() for name in first)
+    assert "cell 1/4 lift-2d-diffusion_policy-small-s0: training; 3 more to run after it" in messages[0]
+
+    messages.clear()
+    results = run_study(SPEC, out, echo=messages.append)
+    # the finished cells were skipped (their logs unchanged), the others trained
+    assert [m.split(":")[0] for m in messages[:-1]] == ["[study] cell 3/4 lift-3d-diffusion_policy-small-s0",
+                                                       "[study] cell 4/4 lift-3d-isp_so2-tiny-s0"]
+    assert {name: read_metrics(out / "cells" / name) for name in first} == first
+    assert [r["cell"] for r in results] == [c.name for c in cells(SPEC)]
+    for record in results:
+        assert record["steps"] == 3
+        assert len(record["evals"]) >= 1 and record["best_success"] in (0.0, 1.0)
+        assert record["best_success"] == max(e[2] for e in record["evals"])
+        config = json.loads((out / "cells" / record["cell"] / "config.json").read_text())
+        assert config["train"]["seed"] == 0 and config["data"]["n_demos"] == record["demos"]
+        assert config["train"]["eval_seed"] == 100_000
+    assert [json.loads(line)["cell"] for line in (out / "results.jsonl").read_text().splitlines()] == [
+        c.name for c in cells(SPEC)]
+    table = (out / "results.md").read_text()
+    assert "| diffusion_policy:small |" in table and "lift 3 demos" in table
+    assert (out / "success_vs_demos.png").stat().st_size > 0 and (out / "success_vs_time.png").stat().st_size > 0
+
+    # a finished study trains nothing more; another study in the same folder is refused
+    messages.clear()
+    run_study(SPEC, out, echo=messages.append)
+    assert len(messages) == 1 and "4 cells done" in messages[0]
+    with pytest.raises(ConfigError, match="holds another study"):
+        run_study(StudySpec(**{**SPEC.to_dict(), "steps": 4}), out, echo=messages.append)
+
+
+def test_table_reports_mean_and_spread_over_seeds():
+    results = [
+        {"method": "a", "task": "lift", "demos": 10, "best_success": s, "wall_s": 60.0} for s in (0.5, 0.7, 0.9)
+    ] + [{"method": "b", "task": "lift", "demos": 10, "best_success": 0.2, "wall_s": 120.0}]
+    rows = {r["method"]: r for r in summarize(results)}
+    assert rows["a"]["mean"] == pytest.approx(0.7) and rows["a"]["spread"] == pytest.approx(0.2)
+    assert rows["b"]["seeds"] == 1 and rows["b"]["spread"] == 0.0
+    table = format_table(list(rows.values()))
+    assert "| a | 70 ± 20 (3) | 70.0 | 1.0 min |" in table
+    assert "| b | 20 ± 0 (1) | 20.0 | 2.0 min |" in table
+
+
+PAPER_SPEC = Path(__file__).resolve().parents[2] / "configs" / "paper_protocol.json"
+
+
+def _paper_spec(**changes) -> StudySpec:
+    payload = {k: v for k, v in json.loads(PAPER_SPEC.read_text()).items() if not k.startswith("_")}
+    return StudySpec.from_dict({**payload, **changes})
+
+
+def test_paper_protocol_covers_every_task_with_the_papers_settings(tmp_path):
+    from isp.sim.tasks import TASKS
+    from isp.train.config import build_run_config
+
+    spec = _paper_spec()
+    assert set(spec.tasks) == set(TASKS) and spec.demos == (100, 200) and spec.seeds == (0, 1, 2)
+    assert spec.steps is None and spec.minutes is None and spec.episodes == 50
+    grid = cells(spec)
+    assert len(grid) == 5 * len(TASKS) * 2 * 3 and grid[0].name == "lift-100d-isp_so3-paper-s0"
+    first = grid[0]
+    config = build_run_config(first.policy, tmp_path / "lift.hdf5", n_demos=first.demos, preset=first.preset,
+                              overrides=cell_overrides(spec, first, None))
+    tc = config.train
+    assert (tc.lr, tc.batch_size, tc.lr_scheduler, tc.lr_warmup_steps) == (1e-4, 64, "cosine", 500)
+    assert tc.epochs is None and tc.max_steps is None and tc.rollout_every is None  # 60000 / n and 1000 / n
+    assert config.policy_config.lmax == 6 and config.policy_config.group == "I60"
+
+
+@pytest.mark.slow
+def test_paper_protocols_first_cell_starts_and_checkpoints_on_the_cpu(tmp_path):
+    """The first cell at the paper's sizes, cut to 2 demos, a batch of 2 and one step, no rollouts."""
+    import time
+
+    from isp.sim.tasks import TASKS
+
+    spec = _paper_spec(tasks=(next(iter(TASKS)),), demos=(2,), seeds=(0,), methods=("isp_so3",), workers=1,
+                       overrides={"train.batch_size": "2", "train.max_steps": "1", "train.rollout_every": "0",
+                                  "train.num_workers": "0", "train.val_every": "0", "train.action_error_every": "0"})
+    start = time.perf_counter()
+    run_study(spec, tmp_path / "paper", echo=lambda message: None)
+    seconds = time.perf_counter() - start
+    run_dir = tmp_path / "paper" / "cells" / "lift-2d-isp_so3-paper-s0"
+    state = json.loads((run_dir / "checkpoints" / "latest" / "training_state.json").read_text())["state"]
+    print(f"\npaper protocol, first cell cut to one step: {seconds:.0f} s including 2 demos")
+    assert state["step"] == 1 and state["finished"]
+    assert json.loads((run_dir / "config.json").read_text())["policy_config"]["encoder_channels"] == [16, 16, 32, 64, 128]
+    assert seconds < 60
