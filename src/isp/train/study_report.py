@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import statistics
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 from isp.atomic import atomic_write_text
 
@@ -60,60 +60,53 @@ def format_table(rows: list[dict[str, Any]]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _plot_vs_demos(rows: list[dict[str, Any]], path: Path) -> None:
+def _per_task_figure(tasks: list[str], draw: Callable[[Any, str], str], xlabel: str, ylabel: str, path: Path) -> None:
+    """One panel per task, ``draw(ax, task) -> panel title``; success axis from 0 to 1; saved to ``path``."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    tasks = sorted({r["task"] for r in rows})
     fig, axes = plt.subplots(1, len(tasks), figsize=(3.2 * len(tasks), 3.0), dpi=100, squeeze=False)
     for ax, task in zip(axes[0], tasks):
+        ax.set_title(draw(ax, task))
+        ax.set_xlabel(xlabel)
+        ax.set_ylim(-0.03, 1.03)
+        ax.grid(alpha=0.3)
+    axes[0][0].set_ylabel(ylabel)
+    axes[0][-1].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def _plot_vs_demos(rows: list[dict[str, Any]], path: Path) -> None:
+    def draw(ax: Any, task: str) -> str:
         for method in dict.fromkeys(r["method"] for r in rows):
             points = sorted((r["demos"], r["mean"], r["spread"]) for r in rows
                             if r["task"] == task and r["method"] == method and r["mean"] is not None)
             if points:
                 demos, mean, spread = zip(*points)
                 ax.errorbar(demos, mean, yerr=spread, marker="o", ms=3, capsize=2, label=method)
-        ax.set_title(task)
-        ax.set_xlabel("demos")
-        ax.set_ylim(-0.03, 1.03)
-        ax.grid(alpha=0.3)
-    axes[0][0].set_ylabel("max success")
-    axes[0][-1].legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
+        return task
+
+    _per_task_figure(sorted({r["task"] for r in rows}), draw, "demos", "max success", path)
 
 
 def _plot_vs_time(results: list[dict[str, Any]], path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    tasks = sorted({r["task"] for r in results})
-    fig, axes = plt.subplots(1, len(tasks), figsize=(3.2 * len(tasks), 3.0), dpi=100, squeeze=False)
-    for ax, task in zip(axes[0], tasks):
+    def draw(ax: Any, task: str) -> str:
         mine = [r for r in results if r["task"] == task]
         demos = max(r["demos"] for r in mine)
         for method in dict.fromkeys(r["method"] for r in mine):
             curves = [r["evals"] for r in mine if r["method"] == method and r["demos"] == demos and r["evals"]]
-            if not curves:
-                continue
-            n = min(len(c) for c in curves)
-            minutes = [statistics.fmean(c[i][0] for c in curves) / 60 for i in range(n)]
-            success = [statistics.fmean(c[i][2] for c in curves) for i in range(n)]
-            ax.plot(minutes, success, marker="o", ms=3, label=method)
-        ax.set_title(f"{task}, {demos} demos")
-        ax.set_xlabel("training wall time (min)")
-        ax.set_ylim(-0.03, 1.03)
-        ax.grid(alpha=0.3)
-    axes[0][0].set_ylabel("success")
-    axes[0][-1].legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
+            if curves:
+                n = min(len(c) for c in curves)
+                minutes = [statistics.fmean(c[i][0] for c in curves) / 60 for i in range(n)]
+                ax.plot(minutes, [statistics.fmean(c[i][2] for c in curves) for i in range(n)], marker="o", ms=3,
+                        label=method)
+        return f"{task}, {demos} demos"
+
+    _per_task_figure(sorted({r["task"] for r in results}), draw, "training wall time (min)", "success", path)
 
 
 def write_study_report(out: Path, results: list[dict[str, Any]]) -> None:
