@@ -19,14 +19,14 @@ import argparse
 
 import torch
 
-from isp.nn.image_encoder import C8ImageEncoder
+from isp.nn.image_encoder import GROUP_ORDER, C8ImageEncoder
 
 
 def live_fractions(name: str, x: torch.Tensor) -> torch.Tensor:
-    """(B, C, H, W) ReLU output -> per unit, the fraction > 0: per field of 8 channels, except ``head``."""
-    if name != "head":
-        x = x.unflatten(1, (-1, 8))
-    return (x > 0).double().flatten(2).mean((0, 2)) if name == "head" else (x > 0).double().mean((0, 2, 3, 4))
+    """(B, C, H, W) ReLU output -> per unit, the fraction > 0: per field of 8 channels, except ``head``
+    (invariant channels)."""
+    units = x if name == "head" else x.unflatten(1, (-1, GROUP_ORDER)).flatten(2)  # (B, units, ...)
+    return (units > 0).double().transpose(0, 1).flatten(1).mean(1)
 
 
 def encoder_of(policy: torch.nn.Module) -> C8ImageEncoder:

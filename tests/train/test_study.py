@@ -95,8 +95,7 @@ PAPER_SPEC = Path(__file__).resolve().parents[2] / "configs" / "paper_protocol.j
 
 
 def _paper_spec(**changes) -> StudySpec:
-    payload = {k: v for k, v in json.loads(PAPER_SPEC.read_text()).items() if not k.startswith("_")}
-    return StudySpec.from_dict({**payload, **changes})
+    return StudySpec.from_dict({**json.loads(PAPER_SPEC.read_text()), **changes})
 
 
 def test_paper_protocol_covers_every_task_with_the_papers_settings(tmp_path):

@@ -10,6 +10,7 @@ Re-run the same command to continue a stopped study: finished cells are skipped.
 from __future__ import annotations
 
 import argparse
+import os
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -35,8 +36,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import json
-
+    from isp.atomic import read_json
     from isp.errors import ConfigError
     from isp.policies.config import parse_overrides
     from isp.train.study import StudySpec, run_study
@@ -44,8 +44,9 @@ def run(args: argparse.Namespace) -> int:
     if args.spec is not None:
         if args.methods or args.tasks or args.demos:
             raise ConfigError("--spec gives the grid: leave out --methods, --tasks and --demos")
-        payload = json.loads(open(args.spec).read())
-        payload = {k: v for k, v in payload.items() if not k.startswith("_")}  # "_comment" keys
+        if not os.path.isfile(args.spec):
+            raise ConfigError(f"--spec {args.spec}: no such file")
+        payload = read_json(args.spec, ConfigError)
         payload["overrides"] = {**payload.get("overrides", {}), **parse_overrides(args.overrides)}
         payload.update(workers=args.workers, device=args.device)
         run_study(StudySpec.from_dict(payload), args.out)

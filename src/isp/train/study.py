@@ -11,7 +11,7 @@ OUT/
 
 Every cell trains under the same budget: a step count (``steps``), a wall time (``minutes``) or,
 with neither, the paper's 60000 / demos epochs (``train.epochs`` unset); each cell is evaluated in simulation every ``eval_every`` epochs (None: the paper's 1000 / demos) on the
-same ``episodes`` fixed seeds (100000, 100001, ...). The study's figure per cell is the maximum
+same ``episodes`` fixed seeds (``train.eval_seed``, 100000 by default, and on). The study's figure per cell is the maximum
 success over those evaluations, as in the paper. Stopping the study at any moment is safe: a
 re-run skips finished cells, resumes a cell from its last checkpoint (a wall-time cell with what is
 left of its budget) and restarts a cell that was stopped before its first checkpoint.
@@ -34,7 +34,6 @@ from isp.train.metrics import read_metrics
 SPEC_FILE = "study.json"
 CELL_DONE = "study_cell.json"
 RESULTS = "results.jsonl"
-EVAL_SEED = 100_000
 #: the preset name that stands for a policy's defaults (the paper's sizes)
 PAPER = "paper"
 #: keys of the spec that may change between sessions of one study
@@ -87,6 +86,8 @@ class StudySpec:
 
     @classmethod
     def from_dict(cls, payload: dict[str, Any]) -> "StudySpec":
+        """The spec of a ``study.json``-style dict; keys starting with ``_`` (comments) are ignored."""
+        payload = {k: v for k, v in payload.items() if not k.startswith("_")}
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(payload) - known)
         if unknown:
@@ -140,7 +141,6 @@ def cell_overrides(spec: StudySpec, cell: Cell, minutes_left: float | None) -> d
         "train.device": spec.device,
         "train.progress": "false",
         "train.n_eval_episodes": str(spec.episodes),
-        "train.eval_seed": str(EVAL_SEED),
         "train.eval_workers": str(spec.workers),
     }
     if spec.eval_every is not None:
@@ -220,6 +220,7 @@ def run_study(spec: StudySpec, out: str | Path, echo: Callable[[str], None] = pr
     results: list[dict[str, Any]] = []
     trained_s: list[float] = []
     started = time.perf_counter()
+    generated: set[str] = set()
     for index, cell in enumerate(grid, 1):
         run_dir = out / "cells" / cell.name
         if not (run_dir / CELL_DONE).is_file():
@@ -230,7 +231,10 @@ def run_study(spec: StudySpec, out: str | Path, echo: Callable[[str], None] = pr
             eta += f" ({format_minutes(time.perf_counter() - started)} so far)" if trained_s else ""
             echo(f"[study] cell {index}/{len(grid)} {cell.name}: {'resuming' if run_dir.exists() else 'training'}; "
                  f"{left - 1} more to run after it; {eta}")
-            generate(cell.task, max(spec.demos), dataset, workers=spec.workers, image_size=spec.image_size, progress=False)
+            if cell.task not in generated:  # once per task and session (a file from a stopped session is completed)
+                generate(cell.task, max(spec.demos), dataset, workers=spec.workers, image_size=spec.image_size,
+                         progress=False)
+                generated.add(cell.task)
             start = time.perf_counter()
             _train_cell(spec, cell, dataset, run_dir)
             trained_s.append(time.perf_counter() - start)
