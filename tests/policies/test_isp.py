@@ -131,6 +131,29 @@ def test_local_frame_skip_keeps_exact_equivariance_and_passes_the_action_through
         make(name, local_frame_skip=True, equivariant_unet=False)
 
 
+def test_last_image_only_history_keeps_exact_equivariance_and_encodes_one_image():
+    """``image_history=False``: two proprioception steps, one image through the encoder; the older
+    image has no influence, the older pose does."""
+    policy = make("isp_so2", n_obs_steps=2, image_history=False).double().eval()
+    generator = torch.Generator().manual_seed(9)
+    errors = relative_errors(policy, policy.symmetry_group(), generator)
+    assert errors.max() <= 1e-8, errors.max()
+    batches = []
+    policy.sphere_encoder.register_forward_hook(lambda module, inputs, output: batches.append(inputs[0].shape[0]))
+    obs = random_obs(policy.config, 3, generator)
+    action = torch.randn(3, policy.config.horizon, 10, generator=generator, dtype=torch.float64)
+    k = torch.tensor([5, 50, 95])
+    with torch.no_grad():
+        base = policy.denoise(obs, action, k)
+        old_image = dict(obs, image=obs["image"].clone())
+        old_image["image"][:, 0] = torch.rand(3, *policy.config.image_shape, generator=generator, dtype=torch.float64)
+        old_pose = dict(obs, eef_pos=obs["eef_pos"].clone())
+        old_pose["eef_pos"][:, 0] += 0.1
+        assert torch.equal(policy.denoise(old_image, action, k), base)
+        assert (policy.denoise(old_pose, action, k) - base).abs().max() > 1e-6
+    assert batches == [3, 3, 3]
+
+
 def test_sampling_offsets_enlarge_S_and_keep_equivariance():
     policy = make("isp_so2", sampling_offsets=2).double().eval()
     assert policy.n_elements == 16

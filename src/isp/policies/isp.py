@@ -168,6 +168,9 @@ class IspConfig(DiffusionConfig):
         down_dims, kernel_size, n_groups, step_embed_dim: the ConditionalUnet1D (DiffusionConfig's
             defaults, 256/512/1024, as the paper).
 
+    image_history: False = only the last observation step's image is encoded, and its signal is
+        fused with the proprioception of every one of the n_obs_steps (the arm's motion for the
+        cost of one image; the paper encodes every step's image).
     local_frame_skip: also hand the U-Net the noisy action in the local frame of every element
         (``[g, s^T p, s^T r0, s^T r1]``, 10 per step) and the condition the proprioception
         (``[q, s^T p_x, s^T R_x e0, s^T R_x e1]``, 11 per observation step): an exact, linear path
@@ -216,6 +219,7 @@ class IspConfig(DiffusionConfig):
     equivariant_unet: bool = True
     rotation_correction: bool = True
     local_frame_skip: bool = False
+    image_history: bool = True
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -396,7 +400,10 @@ class IspPolicy(DiffusionPolicyBase):
         B, T = image.shape[:2]
         R = quat_to_matrix(obs["eef_quat"]).flatten(0, 1)  # (N, 3, 3)
         p = obs["eef_pos"].flatten(0, 1)
-        x = self.encode_images(image.flatten(0, 1), R)  # (N, c3, so3_dim)
+        if self.config.image_history or T == 1:
+            x = self.encode_images(image.flatten(0, 1), R)  # (N, c3, so3_dim)
+        else:  # the last step's image signal, shared by every step's fusion
+            x = self.encode_images(image[:, -1], R.unflatten(0, (B, T))[:, -1]).repeat_interleave(T, 0)
         if not self.config.rotation_correction:  # proprioception in the current gripper frame
             p_x, R_x = (v.repeat_interleave(T, 0) for v in self.current_pose(obs))  # (N, 1, 3), (N, 1, 3, 3)
             R_xT = R_x[:, 0].transpose(-1, -2)

@@ -19,15 +19,30 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--steps-after-success", type=int, default=STEPS_AFTER_SUCCESS,
         help=f"steps the expert goes on recording after the task first succeeds (default {STEPS_AFTER_SUCCESS})",
     )
+    parser.add_argument(
+        "--push-probability", type=float, default=0.0,
+        help="chance per step with the gripper open that the executed command is pushed off the recorded expert command "
+             "(DART-style recovery data, see isp.sim.pushes; default 0: clean demos)",
+    )
+    parser.add_argument("--push-cm", type=float, nargs=2, default=(1.0, 3.0), metavar=("MIN", "MAX"),
+                        help="range of a push's horizontal offset in cm (default 1 3)")
+    parser.add_argument("--push-steps", type=int, nargs=2, default=(3, 8), metavar=("MIN", "MAX"),
+                        help="range of a push's duration in control steps (default 3 8)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
 def run(args: argparse.Namespace) -> int:
     from isp.sim.generate import generate
+    from isp.sim.pushes import PushConfig
 
+    pushes = PushConfig(
+        probability=args.push_probability, min_offset_m=args.push_cm[0] / 100, max_offset_m=args.push_cm[1] / 100,
+        min_steps=args.push_steps[0], max_steps=args.push_steps[1],
+    )
     summary = generate(
         args.task, args.demos, args.out, workers=args.workers, seed=args.seed,
         image_size=args.image_size, progress=not args.no_progress, steps_after_success=args.steps_after_success,
+        pushes=pushes,
     )
     print(summary)
     return 0

@@ -14,6 +14,8 @@ Layout (robomimic's, see reference.md section 5)::
         final_obs/<image key>         (1, H, W, 3) the last frame, so images are stored once
         actions      (T, 7)  absolute [pos, rotvec, gripper] (robosuite's absolute OSC input)
         actions_10d  (T, 10) absolute [pos, R[:,0], R[:,1], gripper]
+        push_offsets (T, 3)  only in files generated with pushes (:mod:`isp.sim.pushes`): what was
+                             added to each commanded position when it was executed (0: not pushed)
         states (T, S), rewards (T,), dones (T,)
     isp_generation            attrs: the generation settings (JSON); failed_seeds (n,) int64
 
@@ -38,6 +40,7 @@ import numpy as np
 
 from isp.errors import DatasetError, ISPError
 from isp.sim.parallel import ordered_map
+from isp.sim.pushes import PushConfig
 from isp.sim.rollout import Episode
 
 GENERATION_GROUP = "isp_generation"
@@ -49,7 +52,7 @@ IMAGE_COMPRESSION = dict(compression="gzip", compression_opts=4)
 _WORKER: dict[str, Any] = {}
 
 
-def _init_worker(env_kwargs: dict[str, Any], steps_after_success: int) -> None:
+def _init_worker(env_kwargs: dict[str, Any], steps_after_success: int, pushes: PushConfig) -> None:
     from isp.sim.env import make_env
     from isp.sim.experts import make_expert
 
@@ -57,13 +60,15 @@ def _init_worker(env_kwargs: dict[str, Any], steps_after_success: int) -> None:
     _WORKER["env"] = env
     _WORKER["expert"] = make_expert(env)
     _WORKER["steps_after_success"] = steps_after_success
+    _WORKER["pushes"] = pushes
 
 
 def _run_seed(seed: int) -> Episode:
     from isp.sim.rollout import record_expert_episode
 
     episode = record_expert_episode(
-        _WORKER["env"], seed, expert=_WORKER["expert"], steps_after_success=_WORKER["steps_after_success"]
+        _WORKER["env"], seed, expert=_WORKER["expert"], steps_after_success=_WORKER["steps_after_success"],
+        pushes=_WORKER["pushes"],
     )
     if not episode.success:  # nothing to write: send back a light record
         episode.obs, episode.states = {}, np.zeros((0,))
@@ -91,8 +96,11 @@ class GenerationSummary:
         )
 
 
-def _settings(task: str, seed: int, env_kwargs: dict[str, Any], steps_after_success: int) -> dict[str, Any]:
-    return {"task": task, "seed": int(seed), "env_kwargs": env_kwargs, "steps_after_success": int(steps_after_success), "format": 2}
+def _settings(task: str, seed: int, env_kwargs: dict[str, Any], steps_after_success: int, pushes: PushConfig) -> dict[str, Any]:
+    settings = {"task": task, "seed": int(seed), "env_kwargs": env_kwargs, "steps_after_success": int(steps_after_success), "format": 2}
+    if pushes.enabled:  # files without pushes keep the settings they always had (and resume)
+        settings["pushes"] = pushes.to_dict()
+    return settings
 
 
 def _open_output(path: Path, settings: dict[str, Any], env_args: dict[str, Any]) -> h5py.File:
@@ -160,6 +168,8 @@ def write_demo(data: h5py.Group, name: str, episode: Episode) -> None:
     group.create_dataset("states", data=episode.states)
     group.create_dataset("rewards", data=episode.rewards)
     group.create_dataset("dones", data=episode.dones)
+    if episode.push_offsets is not None:
+        group.create_dataset("push_offsets", data=episode.push_offsets)
     group.attrs["num_samples"] = episode.num_samples
 
 
@@ -200,12 +210,14 @@ def generate(
     progress: bool = True,
     max_failures: int | None = None,
     steps_after_success: int = STEPS_AFTER_SUCCESS,
+    pushes: PushConfig | None = None,
 ) -> GenerationSummary:
     """Write (or complete) ``out`` with ``n_demos`` successful demos of ``task``.
 
     Seeds ``seed, seed + 1, ...`` are tried in order; a failed seed is recorded and never retried.
     Each demo goes on ``steps_after_success`` steps past the first success (see
-    :func:`isp.sim.rollout.record_expert_episode`).
+    :func:`isp.sim.rollout.record_expert_episode`); ``pushes`` push the executed commands off the
+    recorded ones now and then (:mod:`isp.sim.pushes`; default none).
     Raises :class:`ISPError` when more than ``max_failures`` (default ``n_demos // 2 + 20``) seeds fail
     in this run: the expert is then not good enough for the task.
     """
@@ -218,7 +230,8 @@ def generate(
     env_args = env_args_for(**env_kwargs)  # also validates the task name
     if steps_after_success < 0:
         raise ISPError(f"--steps-after-success must be at least 0, got {steps_after_success}")
-    settings = _settings(task, seed, env_kwargs, steps_after_success)
+    pushes = PushConfig() if pushes is None else pushes
+    settings = _settings(task, seed, env_kwargs, steps_after_success, pushes)
     max_failures = n_demos // 2 + 20 if max_failures is None else max_failures
     start = time.perf_counter()
     with _open_output(path, settings, env_args) as f:
@@ -232,7 +245,7 @@ def generate(
             return summary
         seeds = (s for s in itertools.count(int(seed)) if s not in done and s not in failed)
         bar = _progress(n_demos, n_have, task, progress)
-        results = ordered_map(_init_worker, (env_kwargs, int(steps_after_success)), _run_seed, seeds, workers=workers)
+        results = ordered_map(_init_worker, (env_kwargs, int(steps_after_success), pushes), _run_seed, seeds, workers=workers)
         try:
             for s, episode in results:
                 summary.attempted += 1

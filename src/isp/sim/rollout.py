@@ -6,8 +6,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from isp.sim.env import IMAGE_KEY, SimEnv
+from isp.sim.env import IMAGE_KEY, SimEnv, to_env_action
 from isp.sim.experts import make_expert
+from isp.sim.experts.base import OPEN
+from isp.sim.pushes import PushConfig, Pusher
 
 # robomimic observation key -> robosuite observation key (None: computed here)
 OBS_KEYS: dict[str, str] = {
@@ -27,6 +29,9 @@ OBS_KEYS: dict[str, str] = {
 class Episode:
     """A recorded episode: obs/<robomimic key> (T, ...), actions (T, 7), actions_10d (T, 10),
     states (T, S), rewards (T,), dones (T,), plus the seed and model-level task state.
+    ``push_offsets`` (T, 3): what was added to each step's commanded position when it was executed
+    (zero when not pushed; None: demos without pushes); the recorded actions are the expert's own
+    commands either way.
 
     ``final_obs/<key>`` (...) is the observation after the last action, so robomimic's
     ``next_obs[t] = obs[t + 1]`` for t < T - 1 and ``next_obs[T - 1] = final_obs``."""
@@ -42,6 +47,7 @@ class Episode:
     task_state: dict[str, np.ndarray] = field(default_factory=dict)
     final_obs: dict[str, np.ndarray] = field(default_factory=dict)
     seconds: float = 0.0
+    push_offsets: np.ndarray | None = None
 
     @property
     def num_samples(self) -> int:
@@ -58,14 +64,19 @@ def _observation(robosuite_obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     return values
 
 
-def record_expert_episode(env: SimEnv, seed: int, expert=None, steps_after_success: int = 0) -> Episode:
+def record_expert_episode(
+    env: SimEnv, seed: int, expert=None, steps_after_success: int = 0, pushes: PushConfig | None = None
+) -> Episode:
     """Run the task's scripted expert from ``seed`` until success or the horizon, recording every step
     (the observation and state BEFORE each action, as robomimic does).
 
     With ``steps_after_success = k > 0`` the expert goes on for k more steps once the task first
     succeeds (a lift keeps lifting), so that a policy also learns what follows the success condition
     instead of windows padded with the action at the threshold; the episode counts as a success only
-    if the task is still solved at its last step. ``dones`` is 1 from the first success on."""
+    if the task is still solved at its last step. ``dones`` is 1 from the first success on.
+
+    ``pushes`` (enabled): the executed command is pushed off the expert's path now and then and the
+    expert's own command is recorded (:mod:`isp.sim.pushes`), drawn from the episode's seed."""
     import time
 
     if steps_after_success < 0:
@@ -75,18 +86,30 @@ def record_expert_episode(env: SimEnv, seed: int, expert=None, steps_after_succe
     frame = env.reset(seed=seed)
     expert.reset()
     task_state = env.task_state()
+    pusher = Pusher(pushes, seed) if pushes is not None and pushes.enabled else None
     obs_steps: dict[str, list[np.ndarray]] = {k: [] for k in OBS_KEYS}
-    actions, actions10, states, rewards, dones = [], [], [], [], []
+    actions, actions10, states, rewards, dones, offsets = [], [], [], [], [], []
+    held: list[tuple[np.ndarray, np.ndarray]] = []  # the rest of the current push
     success, reached = False, False
     remaining = None  # steps still to record after the first success
     for _ in range(env.horizon + steps_after_success):
         for key, value in _observation(env.last_obs).items():
             obs_steps[key].append(value)
         states.append(env.get_state())
-        action = expert.act(frame)
-        frame, reward, done, info = env.step(action)
-        actions.append(info["env_action"])
-        actions10.append(np.asarray(action, dtype=np.float64))
+        if held:  # inside a push: the expert waits, its command is pushed
+            action, offset = held.pop()
+        else:
+            action, offset = np.asarray(expert.act(frame), dtype=np.float64), np.zeros(3)
+            push = pusher.draw(expert.gripper_command == OPEN) if pusher is not None else None
+            if push is not None:
+                offset = push.offset
+                held = [(action, offset)] * (push.steps - 1)
+        offsets.append(offset)
+        executed = action.copy()
+        executed[:3] += offset
+        frame, reward, done, info = env.step(executed)
+        actions.append(to_env_action(action))
+        actions10.append(action)
         rewards.append(reward)
         success = info["success"]
         reached = reached or success
@@ -110,4 +133,5 @@ def record_expert_episode(env: SimEnv, seed: int, expert=None, steps_after_succe
         task_state=task_state,
         final_obs=_observation(env.last_obs),
         seconds=time.perf_counter() - start,
+        push_offsets=np.asarray(offsets, dtype=np.float64).reshape(-1, 3) if pusher is not None else None,
     )
