@@ -115,10 +115,15 @@ _TINY: dict[str, Any] = {
 #: local-frame pass-through. H-equivariance stays exact. Its input is the whole 48x48 frame, not a
 #: random 44x44 crop: from a wrist camera the crop moves where the object appears, i.e. where the
 #: policy must go (about 1 cm per pixel at the start of a lift); the quick start went from 56% to
-#: 76% success on 50 held-out episodes without it (training seed 0; seeds vary widely). Most of the
-#: 2-field encoder's fields are dead or linear on lift images at initialisation
-#: (``benchmarks/activation_stats.py``); ``encoder_field_norm=true`` fixes that, but it is off here:
-#: with it the quick start's seed 0 scored 20% instead of 76% (README, "Learning at CPU scale").
+#: 76% success on 50 held-out episodes without it (training seed 0; seeds vary widely). Two
+#: observation steps of proprioception with the last image only (``image_history=False``): the
+#: expert's commands lead the arm by up to 5 cm while it moves, and the arm's velocity explains 75%
+#: of that lead along x and 92% along z in the lift demos, which one frame cannot see; at 1,250
+#: steps this took training seeds 1 and 2 from 20% and 24% to 50% and 40% (README, "Learning at CPU
+#: scale"), for one more proprioception step per sample. Most of the 2-field encoder's fields are
+#: dead or linear on lift images at initialisation (``benchmarks/activation_stats.py``);
+#: ``encoder_field_norm=true`` fixes that, but it is off here: with it the quick start's seed 0
+#: scored 20% instead of 76%.
 _SMALL: dict[str, Any] = {
     **_TINY,
     "image_shape": (3, 48, 48),
@@ -130,6 +135,8 @@ _SMALL: dict[str, Any] = {
     "prediction_type": "sample",
     "action_frame": "eef_offset",
     "local_frame_skip": True,
+    "n_obs_steps": 2,
+    "image_history": False,
 }
 
 IMAGE_ENCODERS = ("c8", "resnet")

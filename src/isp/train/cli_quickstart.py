@@ -3,8 +3,9 @@
 Nothing is downloaded: the scripted expert of the ``lift`` task writes 50 demonstrations
 (seeds 0-49, 48x48 eye-in-hand images, used whole: no random crop), ISP-SO(2)
 (``isp_so2``, preset ``small``: the full ISP network at CPU widths, predicting the clean chunk
-relative to the current pose; with 8 group elements and one observation step it is cheaper to
-train than ISP-SO(3), which has 60 and two) trains for a fixed time budget without the rotation
+relative to the current pose from the last image and two steps of proprioception; with 8 group
+elements it is cheaper to train than ISP-SO(3), which has 60) trains for a fixed time budget
+without the rotation
 augmentation (a CPU budget is spent on fitting the demos), and the EMA policy is evaluated on 50
 held-out seeded episodes of 120 steps (seeds 100000-100049) in 2 simulator workers. Each stage prints what it
 does and how long it took. On a 2-core machine it takes about 14 minutes (``--minutes`` sets
@@ -31,7 +32,7 @@ IMAGE_SIZE = 48
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", default="runs/quickstart", help="output directory (default runs/quickstart)")
     parser.add_argument("--demos", type=int, default=50, help="scripted-expert demos to generate (default 50)")
-    parser.add_argument("--minutes", type=float, default=8.0, help="training time budget in minutes (default 8)")
+    parser.add_argument("--minutes", type=float, default=9.0, help="training time budget in minutes (default 9)")
     parser.add_argument("--episodes", type=int, default=50, help="evaluation episodes (default 50)")
     parser.add_argument("--workers", type=int, default=2, help="simulator worker processes (default 2)")
     parser.add_argument("--seed", type=int, default=0, help="training seed: initialisation, data order (default 0)")
