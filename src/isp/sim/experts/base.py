@@ -132,11 +132,6 @@ class WaypointExpert:
         return np.array(self.sim.data.site_xpos[site]), np.array(self.sim.data.site_xmat[site]).reshape(3, 3)
 
     @property
-    def queued_steps(self) -> int:
-        """Interpolated actions of the current move that :meth:`act` has still to return."""
-        return len(self._queue)
-
-    @property
     def gripper_command(self) -> float:
         """The gripper command of the current move (``OPEN`` or ``CLOSE``)."""
         return self._gripper
