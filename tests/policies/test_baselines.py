@@ -4,6 +4,7 @@ import pytest
 import torch
 
 import isp
+from isp.errors import ConfigError
 from isp.geometry.actions import rotate_action, rotate_observation
 from isp.geometry.groups import cyclic_group_z
 from isp.geometry.normalization import PositionNormalizer
@@ -191,3 +192,31 @@ def test_diffusion_policy_delta_predicts_in_the_gripper_frame(generator):
     world = tiny("diffusion_policy")
     assert torch.equal(world.action_to_model(obs, action), action)
     assert torch.isfinite(policy.compute_loss(batch_for(policy, 2, generator)))
+
+
+@pytest.mark.parametrize("name", ["diffusion_policy", "equidiff", "isp_so2"])
+def test_noise_draws_equal_the_loss_of_the_repeated_batch(name, generator):
+    """k noise draws per chunk = the one-draw loss of the batch with every sample repeated k times
+    (same RNG stream): the condition is repeated in the layout the denoiser expects."""
+    k = 3
+    policy = tiny(name, noise_draws=k).double().eval()  # eval: central crop, no random augmentation
+    batch = batch_for(policy, 2, generator)
+    batch["obs"] = {key: v if key == "image" else v.double() for key, v in batch["obs"].items()}
+    batch["action"] = batch["action"].double()
+    torch.manual_seed(7)
+    loss = policy.compute_loss(batch)
+    repeated = {
+        "obs": {key: v.repeat_interleave(k, 0) for key, v in batch["obs"].items()},
+        "action": batch["action"].repeat_interleave(k, 0),
+    }
+    policy.config.noise_draws = 1
+    torch.manual_seed(7)
+    expected = policy.compute_loss(repeated)
+    torch.testing.assert_close(loss, expected, rtol=1e-10, atol=0)
+    torch.manual_seed(8)  # a different draw gives a different loss: the comparison can fail
+    assert abs(policy.compute_loss(repeated).item() - expected.item()) > 1e-6
+
+
+def test_noise_draws_must_be_positive():
+    with pytest.raises(ConfigError, match="noise_draws"):
+        tiny("diffusion_policy", noise_draws=0)

@@ -83,6 +83,8 @@ class DiffusionConfig(PolicyConfig):
         action_frame: "world" (the network predicts absolute actions), "eef_offset" (the chunk
             minus the current pose, world axes) or "gripper" (relative to the current gripper
             pose, in its frame); see the module docstring.
+        noise_draws: noisy copies (noise and step drawn independently) of every training chunk
+            per loss; the observation is encoded once for all of them.
     """
 
     num_train_timesteps: int = 100
@@ -96,6 +98,7 @@ class DiffusionConfig(PolicyConfig):
     n_groups: int = 8
     step_embed_dim: int = 128
     action_frame: str = "world"
+    noise_draws: int = 1
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -107,6 +110,8 @@ class DiffusionConfig(PolicyConfig):
             raise ConfigError(f"sampler {self.sampler!r}: expected one of {', '.join(SAMPLERS)}")
         if self.beta_schedule not in BETA_SCHEDULES:
             raise ConfigError(f"beta_schedule {self.beta_schedule!r}: expected one of {', '.join(BETA_SCHEDULES)}")
+        if self.noise_draws < 1:
+            raise ConfigError(f"noise_draws must be >= 1, got {self.noise_draws}")
         if self.num_train_timesteps < 1:
             raise ConfigError(f"num_train_timesteps must be >= 1, got {self.num_train_timesteps}")
         steps = self.num_inference_steps
@@ -267,16 +272,26 @@ class DiffusionPolicyBase(Policy):
         cond = self.encode_obs(self.check_obs(obs))
         return self.denoise_with_cond(cond, noisy_action, timestep)
 
+    def repeat_cond(self, cond: Any, k: int) -> Any:
+        """The condition of each of the B samples repeated ``k`` times in place: B -> B k, sample-major
+        (the layout of ``action.repeat_interleave(k, 0)``)."""
+        return cond.repeat_interleave(k, 0)
+
     def compute_loss(self, batch: dict[str, Any]) -> torch.Tensor:
-        """Mean squared error between the predicted and the true noise (world-unit batch)."""
+        """Mean squared error between the prediction and its target (noise or clean chunk) over
+        ``noise_draws`` independently noised copies of every chunk of the world-unit batch."""
         obs = self.normalize_obs(batch["obs"])
         action = self._check_action(batch["action"], "batch['action']")
         action = self.action_to_model(obs, self.normalize_action(action.to(self.sqrt_abar.dtype)))
+        cond = self.encode_obs(obs)
+        k = self.config.noise_draws
+        if k > 1:
+            action, cond = action.repeat_interleave(k, 0), self.repeat_cond(cond, k)
         B = action.shape[0]
         noise = torch.randn_like(action)
         timestep = torch.randint(0, self.config.num_train_timesteps, (B,), device=action.device)
         noisy = self.sqrt_abar[timestep, None, None] * action + self.sqrt_one_minus_abar[timestep, None, None] * noise
-        pred = self.denoise_with_cond(self.encode_obs(obs), noisy, timestep)
+        pred = self.denoise_with_cond(cond, noisy, timestep)
         return torch.nn.functional.mse_loss(pred, noise if self.config.prediction_type == "epsilon" else action)
 
     @torch.no_grad()

@@ -123,6 +123,11 @@ class EquiDiff(DiffusionPolicyBase):
         features = torch.cat([image[:, None].expand(B, G, T, image.shape[-1]), proprio], dim=-1)
         return self.obs_mlp(features).reshape(B * G, -1)
 
+    def repeat_cond(self, cond: torch.Tensor, k: int) -> torch.Tensor:
+        """(B |H|, C) -> (B k |H|, C): every sample's |H| rows repeated as one block."""
+        G = self.group.shape[0]
+        return cond.unflatten(0, (-1, G)).repeat_interleave(k, 0).flatten(0, 1)
+
     def denoise_with_cond(self, cond: torch.Tensor, noisy_action: torch.Tensor, timestep: torch.Tensor) -> torch.Tensor:
         B, L, _ = noisy_action.shape
         G = self.group.shape[0]
