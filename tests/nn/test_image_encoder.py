@@ -169,6 +169,19 @@ def test_45_degree_error_is_reported(generator):
     assert error_45 < 0.2
 
 
+@pytest.mark.parametrize("pools,size,side", [(2, 48, 9), (1, 46, 19), (0, 36, 30)])
+def test_fewer_pools_give_a_finer_map_and_stay_exactly_rot90_equivariant(pools, size, side, generator):
+    encoder = C8ImageEncoder(TINY, out_channels=6, generator=generator, pools=pools).double()
+    image = torch.rand(2, 3, size, size, generator=generator, dtype=torch.float64)
+    out = encoder(image)
+    assert out.shape[-2:] == (side, side) == (C8ImageEncoder.output_size(size, pools),) * 2
+    errors = [relative(encoder(torch.rot90(image, k, (-2, -1))), torch.rot90(out, k, (-2, -1))) for k in range(4)]
+    assert max(errors) <= 1e-10
+    assert relative(encoder(torch.rot90(image, 1, (-2, -1))), out) > 1e-3
+    with pytest.raises(ValueError, match="pools"):
+        C8ImageEncoder(TINY, out_channels=6, pools=4)
+
+
 def test_output_sizes_and_paper_parameters():
     """Paper-size forward shapes are checked in test_sphere.py (through the whole encoder)."""
     assert [C8ImageEncoder.output_size(s) for s in (76, 84, 224, 44)] == [7, 8, 26, 3]

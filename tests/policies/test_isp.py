@@ -154,6 +154,14 @@ def test_last_image_only_history_keeps_exact_equivariance_and_encodes_one_image(
     assert batches == [3, 3, 3]
 
 
+@pytest.mark.parametrize("name", ["isp_so2", "isp_so3"])
+def test_a_finer_encoder_map_keeps_exact_equivariance(name):
+    policy = make(name, encoder_pools=2, image_shape=(3, 36, 36)).double().eval()
+    assert policy.sphere_encoder.map_size == 6  # 3 pools: 2
+    errors = relative_errors(policy, policy.symmetry_group(), torch.Generator().manual_seed(11))
+    assert errors.max() <= 1e-8, errors.max()
+
+
 def test_sampling_offsets_enlarge_S_and_keep_equivariance():
     policy = make("isp_so2", sampling_offsets=2).double().eval()
     assert policy.n_elements == 16

@@ -31,7 +31,8 @@ lifting 5x5 conv (no padding) -> ReLU -> [2 residual blocks of 3x3 convs (paddin
 with 2x2 max-pooling after stages 1-3 -> invariant 3x3 conv (no padding) -> ReLU. A 76x76 image gives
 72 -> 36 -> 18 -> 9 -> 7, i.e. ``(B, 1024, 7, 7)``. Other square sizes work: a map of odd size is
 pooled with a 3x3 window, stride 2, padding 1 (also symmetric under rot90), so ``output_size(s) =
-ceil(ceil(ceil((s - 4) / 2) / 2) / 2) - 2``: 84 -> 8, 224 -> 26, 44 -> 3.
+ceil(ceil(ceil((s - 4) / 2) / 2) / 2) - 2``: 84 -> 8, 224 -> 26, 44 -> 3. ``pools`` < 3 pools after
+the first ``pools`` stages only, for a finer output map (48 -> 9 with 2 pools instead of 4 with 3).
 
 The expanded filter bank is rebuilt at every forward while training or while gradients are on, and
 cached (keyed on the weights' version, dtype and device) under ``torch.no_grad()`` in eval mode.
@@ -292,15 +293,20 @@ class C8ImageEncoder(nn.Module):
         generator: seeds the weight initialisation.
         field_norm: a :class:`FieldNorm` before every ReLU of the trunk and before the head (not in the
             published encoder).
+        pools: 2x max-poolings, after stages 1 .. pools (the published encoder: 3).
     """
 
     def __init__(self, channels: Sequence[int] = (16, 16, 32, 64, 128), out_channels: int = 1024,
-                 in_channels: int = 3, generator: torch.Generator | None = None, field_norm: bool = False) -> None:
+                 in_channels: int = 3, generator: torch.Generator | None = None, field_norm: bool = False,
+                 pools: int = 3) -> None:
         super().__init__()
         channels = tuple(int(c) for c in channels)
         if len(channels) != 5 or min(channels) < 1:
             raise ValueError(f"channels must be 5 positive field counts (lifting + 4 stages), got {channels}")
+        if not 0 <= pools <= 3:
+            raise ValueError(f"pools must be in 0..3 (poolings after the first stages), got {pools}")
         self.channels = channels
+        self.pools = int(pools)
         self.out_channels = int(out_channels)
         self.lift = LiftingConv(in_channels, channels[0], 5, bias=not field_norm, generator=generator)
         self.lift_norm = FieldNorm(channels[0]) if field_norm else nn.Identity()
@@ -315,15 +321,15 @@ class C8ImageEncoder(nn.Module):
         self.head = InvariantConv(channels[4], self.out_channels, 3, generator=generator)
 
     @staticmethod
-    def output_size(input_size: int) -> int:
-        """Side of the output map for a square input of side ``input_size``."""
+    def output_size(input_size: int, pools: int = 3) -> int:
+        """Side of the output map for a square input of side ``input_size`` and ``pools`` poolings."""
         size = input_size - 4
-        for _ in range(3):
+        for _ in range(pools):
             size = (size + 1) // 2
         return size - 2
 
     def forward(self, image: torch.Tensor) -> torch.Tensor:
-        """(B, C_in, S, S) -> (B, out_channels, output_size(S), output_size(S))."""
+        """(B, C_in, S, S) -> (B, out_channels, s, s), s = output_size(S, pools)."""
         return self.activations(image)["head"]
 
     def activations(self, image: torch.Tensor) -> dict[str, torch.Tensor]:
@@ -331,14 +337,14 @@ class C8ImageEncoder(nn.Module):
         ``head`` (the encoder's output); what ``benchmarks/activation_stats.py`` inspects."""
         if image.ndim != 4 or image.shape[-1] != image.shape[-2]:
             raise ValueError(f"C8ImageEncoder: expected square images (B, C, S, S), got {tuple(image.shape)}")
-        if self.output_size(image.shape[-1]) < 1:
-            raise ValueError(f"C8ImageEncoder: image side {image.shape[-1]} is too small (need >= 28)")
+        if self.output_size(image.shape[-1], self.pools) < 1:
+            raise ValueError(f"C8ImageEncoder: image side {image.shape[-1]} is too small for {self.pools} poolings")
         x = F.relu(self.lift_norm(self.lift(image)))
         out = {"lift": x}
         for index, stage in enumerate(self.stages):
             for b, block in enumerate(stage):
                 x = out[f"stage{index}.block{b}"] = block(x)
-            if index < 3:
+            if index < self.pools:
                 x = _pool(x)
         out["head"] = F.relu(self.head(self.head_norm(x)))
         return out

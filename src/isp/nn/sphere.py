@@ -161,11 +161,12 @@ class ImageToSphereEncoder(nn.Module):
         sigma: width of the projection's Gaussian initialisation in [-1, 1] image coordinates.
         generator: seeds the CNN weights.
         field_norm: the CNN's per-field normalisation (:class:`isp.nn.image_encoder.FieldNorm`).
+        pools: the CNN's 2x poolings (3 as published; fewer give a finer map to project).
     """
 
     def __init__(self, image_shape: Sequence[int] = (3, 76, 76), channels: Sequence[int] = (16, 16, 32, 64, 128),
                  out_channels: int = 1024, nside: int = 8, lmax: int = 6, sigma: float = 0.2,
-                 generator: torch.Generator | None = None, field_norm: bool = False) -> None:
+                 generator: torch.Generator | None = None, field_norm: bool = False, pools: int = 3) -> None:
         super().__init__()
         image_shape = tuple(int(s) for s in image_shape)
         if len(image_shape) != 3 or image_shape[1] != image_shape[2]:
@@ -174,10 +175,10 @@ class ImageToSphereEncoder(nn.Module):
         self.lmax = lmax
         self.out_channels = int(out_channels)
         self.cnn = C8ImageEncoder(channels, out_channels, in_channels=image_shape[0], generator=generator,
-                                  field_norm=field_norm)
-        self.map_size = C8ImageEncoder.output_size(image_shape[1])
+                                  field_norm=field_norm, pools=pools)
+        self.map_size = C8ImageEncoder.output_size(image_shape[1], pools)
         if self.map_size < 1:
-            raise ValueError(f"ImageToSphereEncoder: image side {image_shape[1]} is too small (need >= 28)")
+            raise ValueError(f"ImageToSphereEncoder: image side {image_shape[1]} is too small for {pools} poolings")
         self.projection = OrthographicProjection(self.map_size, nside, sigma)
         self.harmonics = HarmonicTransform(self.projection.points, lmax)
 

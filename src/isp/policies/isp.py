@@ -162,6 +162,7 @@ class IspConfig(DiffusionConfig):
         lmax: band limit of every spherical and SO(3) signal.
         encoder_channels: regular C8 fields of the CNN's lifting layer and 4 stages.
         encoder_out_channels: invariant CNN channels (= sphere signal channels).
+        encoder_pools: 2x poolings of the C8 CNN (3 in the paper: 76 -> 7x7 map; fewer, a finer map).
         encoder_field_norm: a per-field GroupNorm before every ReLU of the C8 CNN (off in the paper;
             see :class:`isp.nn.image_encoder.FieldNorm`).
         sphere_nside: HEALPix resolution of the projection hemisphere (8: 400 points).
@@ -211,6 +212,7 @@ class IspConfig(DiffusionConfig):
     encoder_channels: tuple[int, ...] = (16, 16, 32, 64, 128)
     encoder_out_channels: int = 1024
     encoder_field_norm: bool = False
+    encoder_pools: int = 3
     sphere_nside: int = 8
     projection_sigma: float = 0.2
     sphere_channels: tuple[int, ...] = (64, 64, 128)
@@ -282,11 +284,11 @@ class ResNetFeatureMap(nn.Module):
 
     STRIDES = (1, 2, 1, 1)
 
-    def __init__(self, image_shape: tuple[int, int, int], out_channels: int, width: int = 64):
+    def __init__(self, image_shape: tuple[int, int, int], out_channels: int, width: int = 64, pools: int = 3):
         super().__init__()
         self.backbone = ResNet18Backbone(width, in_channels=image_shape[0], strides=self.STRIDES)
         self.head = nn.Conv2d(self.backbone.out_channels, out_channels, 1)
-        self.map_size = C8ImageEncoder.output_size(image_shape[1])
+        self.map_size = C8ImageEncoder.output_size(image_shape[1], pools)
         with torch.no_grad():
             side = int(self.backbone(torch.zeros(1, *image_shape)).shape[-1])
         if side < self.map_size:
@@ -302,10 +304,10 @@ class ResNetSphereEncoder(nn.Module):
     (the same projection, harmonic transform and correction, the same methods and shapes)."""
 
     def __init__(self, image_shape: tuple[int, int, int], out_channels: int, width: int, nside: int, lmax: int,
-                 sigma: float):
+                 sigma: float, pools: int = 3):
         super().__init__()
         self.lmax = lmax
-        self.cnn = ResNetFeatureMap(image_shape, out_channels, width)
+        self.cnn = ResNetFeatureMap(image_shape, out_channels, width, pools)
         self.projection = OrthographicProjection(self.cnn.map_size, nside, sigma)
         self.harmonics = HarmonicTransform(self.projection.points, lmax)
 
@@ -357,11 +359,12 @@ class IspPolicy(DiffusionPolicyBase):
             if c.image_encoder == "c8":
                 self.sphere_encoder = ImageToSphereEncoder(
                     c.image_shape, c.encoder_channels, c.encoder_out_channels, c.sphere_nside, L, c.projection_sigma,
-                    field_norm=c.encoder_field_norm,
+                    field_norm=c.encoder_field_norm, pools=c.encoder_pools,
                 )
             else:
                 self.sphere_encoder = ResNetSphereEncoder(
-                    c.image_shape, c.encoder_out_channels, c.resnet_width, c.sphere_nside, L, c.projection_sigma
+                    c.image_shape, c.encoder_out_channels, c.resnet_width, c.sphere_nside, L, c.projection_sigma,
+                    c.encoder_pools,
                 )
             self.image_branch = nn.Sequential(
                 S2Conv(c.encoder_out_channels, c1, L), act(),
@@ -371,10 +374,10 @@ class IspPolicy(DiffusionPolicyBase):
         else:
             if c.image_encoder == "c8":
                 cnn = C8ImageEncoder(c.encoder_channels, c.encoder_out_channels, in_channels=c.image_shape[0],
-                                     field_norm=c.encoder_field_norm)
+                                     field_norm=c.encoder_field_norm, pools=c.encoder_pools)
             else:
-                cnn = ResNetFeatureMap(c.image_shape, c.encoder_out_channels, c.resnet_width)
-            map_size = C8ImageEncoder.output_size(c.image_shape[1])
+                cnn = ResNetFeatureMap(c.image_shape, c.encoder_out_channels, c.resnet_width, c.encoder_pools)
+            map_size = C8ImageEncoder.output_size(c.image_shape[1], c.encoder_pools)
             self.flat_encoder = FlatImageEncoder(cnn, c.encoder_out_channels, map_size, c3)
         self.proprio_embedding = IrrepsToSO3(2, 3, c.proprio_channels, L, grid, c.activation)
         self.fuse = SO3Conv(c3 + c.proprio_channels, c.obs_channels, L)
