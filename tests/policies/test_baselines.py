@@ -220,3 +220,25 @@ def test_noise_draws_equal_the_loss_of_the_repeated_batch(name, generator):
 def test_noise_draws_must_be_positive():
     with pytest.raises(ConfigError, match="noise_draws"):
         tiny("diffusion_policy", noise_draws=0)
+
+
+@pytest.mark.parametrize("name", ["diffusion_policy", "isp_so2"])
+def test_position_noise_offsets_what_the_encoder_sees_in_training_only(name, generator, monkeypatch):
+    sigma = 0.03
+    policy = tiny(name, position_noise=sigma, n_obs_steps=2)
+    seen = []
+    encode = policy.encode_obs
+    monkeypatch.setattr(policy, "encode_obs", lambda obs: seen.append(obs["eef_pos"].clone()) or encode(obs))
+    batch = batch_for(policy, 256, generator)
+    clean = policy.normalize_obs(batch["obs"])["eef_pos"]
+    policy.train()
+    policy.compute_loss(batch)
+    offset = seen[-1] - clean
+    torch.testing.assert_close(offset[:, 0], offset[:, 1], atol=1e-6, rtol=0)  # one offset per sample: motion kept
+    std = float(offset[:, 0].std()) * float(policy.normalizer_scale)  # back in metres
+    assert abs(std - sigma) < 0.1 * sigma, std
+    policy.eval()
+    policy.compute_loss(batch)
+    torch.testing.assert_close(seen[-1], clean, atol=0, rtol=0)
+    with pytest.raises(ConfigError, match="position_noise"):
+        tiny(name, position_noise=-0.01)

@@ -85,6 +85,12 @@ class DiffusionConfig(PolicyConfig):
             pose, in its frame); see the module docstring.
         noise_draws: noisy copies (noise and step drawn independently) of every training chunk
             per loss; the observation is encoded once for all of them.
+        position_noise: std (metres) of an isotropic Gaussian offset added in training to the eef
+            positions the observation encoder sees, one offset per sample shared by its observation
+            steps (the motion stays exact); the action frame keeps the true pose. It blurs the
+            absolute position, so the policy must find the object in the image instead of recalling
+            a demo's path from where the hand is. Isotropic, so the training distribution stays
+            invariant under every rotation.
     """
 
     num_train_timesteps: int = 100
@@ -99,6 +105,7 @@ class DiffusionConfig(PolicyConfig):
     step_embed_dim: int = 128
     action_frame: str = "world"
     noise_draws: int = 1
+    position_noise: float = 0.0
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -110,6 +117,8 @@ class DiffusionConfig(PolicyConfig):
             raise ConfigError(f"sampler {self.sampler!r}: expected one of {', '.join(SAMPLERS)}")
         if self.beta_schedule not in BETA_SCHEDULES:
             raise ConfigError(f"beta_schedule {self.beta_schedule!r}: expected one of {', '.join(BETA_SCHEDULES)}")
+        if not self.position_noise >= 0.0:
+            raise ConfigError(f"position_noise must be >= 0 (metres), got {self.position_noise}")
         if self.noise_draws < 1:
             raise ConfigError(f"noise_draws must be >= 1, got {self.noise_draws}")
         if self.num_train_timesteps < 1:
@@ -272,6 +281,16 @@ class DiffusionPolicyBase(Policy):
         cond = self.encode_obs(self.check_obs(obs))
         return self.denoise_with_cond(cond, noisy_action, timestep)
 
+    def perturb_positions(self, obs: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """Normalised obs with ``eef_pos`` (B, T, 3) + e, e ~ N(0, (position_noise / scale)^2 I) per sample,
+        in training mode; ``obs`` itself otherwise."""
+        sigma = self.config.position_noise
+        if not (self.training and sigma > 0.0):
+            return obs
+        pos = obs["eef_pos"]
+        offset = torch.randn(pos.shape[0], 1, 3, device=pos.device, dtype=pos.dtype) * (sigma / self.normalizer_scale)
+        return {**obs, "eef_pos": pos + offset}
+
     def repeat_cond(self, cond: Any, k: int) -> Any:
         """The condition of each of the B samples repeated ``k`` times in place: B -> B k, sample-major
         (the layout of ``action.repeat_interleave(k, 0)``)."""
@@ -283,7 +302,7 @@ class DiffusionPolicyBase(Policy):
         obs = self.normalize_obs(batch["obs"])
         action = self._check_action(batch["action"], "batch['action']")
         action = self.action_to_model(obs, self.normalize_action(action.to(self.sqrt_abar.dtype)))
-        cond = self.encode_obs(obs)
+        cond = self.encode_obs(self.perturb_positions(obs))
         k = self.config.noise_draws
         if k > 1:
             action, cond = action.repeat_interleave(k, 0), self.repeat_cond(cond, k)
