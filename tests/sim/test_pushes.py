@@ -105,3 +105,45 @@ def test_resume_with_other_pushes_is_refused(tmp_path, pushed_file):
         generate("lift", 2, path, workers=1, image_size=48, progress=False, pushes=PushConfig(probability=0.2))
     with pytest.raises(DatasetError, match="different settings"):
         generate("lift", 2, path, workers=1, image_size=48, progress=False)
+
+
+def test_start_offsets_are_drawn_in_their_disc_and_refused_out_of_range():
+    config = PushConfig(start_offset_m=0.04)
+    assert config.enabled and not PushConfig().enabled
+    offsets = np.array([Pusher(config, seed).start_offset() for seed in range(300)])
+    assert np.linalg.norm(offsets[:, :2], axis=1).max() <= 0.04 and np.abs(offsets[:, 2]).max() <= 0.02
+    assert np.linalg.norm(offsets[:, :2], axis=1).mean() > 0.02  # uniform in the disc, not bunched at 0
+    np.testing.assert_array_equal(Pusher(config, 5).start_offset(), offsets[5])
+    assert all(Pusher(config, 0).draw(gripper_open=True) is None for _ in range(200))  # no pushes at probability 0
+    with pytest.raises(ISPError, match="start offset"):
+        PushConfig(start_offset_m=-0.01)
+
+
+def test_a_start_offset_demo_starts_off_the_reset_pose_succeeds_and_replays(tmp_path):
+    from isp.sim.env import make_env_from_args
+
+    config = PushConfig(start_offset_m=0.04)
+    path = tmp_path / "lift_offset.hdf5"
+    assert generate("lift", 1, path, workers=1, image_size=48, progress=False, pushes=config).demos == 1
+    with h5py.File(path, "r") as f:
+        env_args, seed = f["data"].attrs["env_args"], int(f["data/demo_0"].attrs["seed"])
+        demo = f["data/demo_0"]
+        actions, states, eef = demo["actions_10d"][()], demo["states"][()], demo["obs/robot0_eef_pos"][()]
+        assert json.loads(f[GENERATION_GROUP].attrs["settings"])["pushes"] == config.to_dict()
+    env = make_env_from_args(env_args)
+    try:
+        reset_pos = env.reset(seed=seed)["eef_pos"]
+        expected = Pusher(config, seed).start_offset()
+        assert np.linalg.norm(eef[0] - (reset_pos + expected)) < 0.005  # the hand went where it was sent
+        assert np.linalg.norm(eef[0] - reset_pos) > 0.003 or np.linalg.norm(expected) < 0.005
+        # the recording starts from the moved hand, so replay starts from the first recorded state (the
+        # arm is still settling there: robosuite's observation lags the state by a physics sub-step)
+        env.reset_to(states[0])
+        positions = [env.frame()["eef_pos"]]
+        for t in range(len(actions) - 1):
+            positions.append(env.step(actions[t])[0]["eef_pos"])
+        assert np.abs(np.asarray(positions) - eef).max() < 2e-3
+        env.step(actions[-1])
+        assert env.is_success()
+    finally:
+        env.close()

@@ -28,6 +28,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="range of a push's horizontal offset in cm (default 1 3)")
     parser.add_argument("--push-steps", type=int, nargs=2, default=(3, 8), metavar=("MIN", "MAX"),
                         help="range of a push's duration in control steps (default 3 8)")
+    parser.add_argument("--start-offset-cm", type=float, default=0.0, metavar="R",
+                        help="move the hand, before recording, to a random start within R cm of its reset pose "
+                             "(horizontally; R/2 vertically; see isp.sim.pushes; default 0)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -37,7 +40,7 @@ def run(args: argparse.Namespace) -> int:
 
     pushes = PushConfig(
         probability=args.push_probability, min_offset_m=args.push_cm[0] / 100, max_offset_m=args.push_cm[1] / 100,
-        min_steps=args.push_steps[0], max_steps=args.push_steps[1],
+        min_steps=args.push_steps[0], max_steps=args.push_steps[1], start_offset_m=args.start_offset_cm / 100,
     )
     summary = generate(
         args.task, args.demos, args.out, workers=args.workers, seed=args.seed,

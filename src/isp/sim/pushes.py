@@ -12,6 +12,12 @@ every observation of that excursion is labelled with the absolute target the exp
 the correction. The expert does not read the scene during a push (it is not called), and it waits
 for the arm to be still before it next measures it, so no recorded command depends on a push.
 Pushes only start while the gripper is commanded open: a grasp is never disturbed.
+
+A start offset moves the hand, before anything is recorded, to a random pose near its reset pose
+(horizontally uniform in a disc of radius ``start_offset_m``, vertically within half of it), so
+the demos leave from different places: where the object is cannot be read from where the hand is
+and the path it has taken, only from the image, and the first steps show views with the object off
+the image centre labelled with the way to it.
 """
 
 from __future__ import annotations
@@ -33,6 +39,7 @@ class PushConfig:
         min_offset_m, max_offset_m: range of the push's horizontal offset (uniform magnitude,
             uniform direction).
         min_steps, max_steps: range of its duration in control steps (uniform).
+        start_offset_m: radius of the random start offset (0 = the reset pose).
     """
 
     probability: float = 0.0
@@ -40,6 +47,7 @@ class PushConfig:
     max_offset_m: float = 0.03
     min_steps: int = 3
     max_steps: int = 8
+    start_offset_m: float = 0.0
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.probability <= 1.0:
@@ -48,10 +56,12 @@ class PushConfig:
             raise ISPError(f"push offsets: need 0 <= min ({self.min_offset_m}) <= max ({self.max_offset_m})")
         if not 1 <= self.min_steps <= self.max_steps:
             raise ISPError(f"push steps: need 1 <= min ({self.min_steps}) <= max ({self.max_steps})")
+        if not 0.0 <= self.start_offset_m <= 0.2:
+            raise ISPError(f"start offset: need 0 <= start_offset_m <= 0.2 m, got {self.start_offset_m}")
 
     @property
     def enabled(self) -> bool:
-        return self.probability > 0.0
+        return self.probability > 0.0 or self.start_offset_m > 0.0
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -70,10 +80,16 @@ class Pusher:
         self.config = config
         self.rng = np.random.default_rng([int(seed), 0x9054])
 
+    def start_offset(self) -> np.ndarray:
+        """(3,) metres: the start offset of this episode (draw it before any push)."""
+        r = self.config.start_offset_m
+        angle, radius = self.rng.uniform(0.0, 2 * np.pi), r * np.sqrt(self.rng.uniform())
+        return np.array([radius * np.cos(angle), radius * np.sin(angle), self.rng.uniform(-r / 2, r / 2)])
+
     def draw(self, gripper_open: bool) -> Push | None:
         """A push starting at this step, or None (always None with the gripper closed)."""
         c = self.config
-        if not (c.enabled and gripper_open) or self.rng.random() >= c.probability:
+        if not (c.probability > 0.0 and gripper_open) or self.rng.random() >= c.probability:
             return None
         angle = self.rng.uniform(0.0, 2 * np.pi)
         magnitude = self.rng.uniform(c.min_offset_m, c.max_offset_m)

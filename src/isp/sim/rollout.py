@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from isp.sim.env import IMAGE_KEY, SimEnv, to_env_action
+from isp.sim.env import IMAGE_KEY, SimEnv, pose_to_action, to_env_action
 from isp.sim.experts import make_expert
 from isp.sim.experts.base import OPEN
 from isp.sim.pushes import PushConfig, Pusher
@@ -64,6 +64,21 @@ def _observation(robosuite_obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     return values
 
 
+def move_hand(env: SimEnv, offset: np.ndarray, max_steps: int = 40, tol: float = 0.002) -> dict[str, np.ndarray]:
+    """Drive the grip site by ``offset`` (3,) metres at a fixed orientation with the gripper open until it
+    is within ``tol`` of the target and still (or ``max_steps``); returns the last frame."""
+    start, rotation = env.eef_pose()
+    target = pose_to_action(start + np.asarray(offset, dtype=np.float64), rotation, OPEN)
+    frame, previous = env.frame(), start
+    for _ in range(max_steps):
+        frame = env.step(target)[0]
+        pos, _ = env.eef_pose()
+        if np.linalg.norm(pos - target[:3]) < tol and np.linalg.norm(pos - previous) < tol / 4:
+            break
+        previous = pos
+    return frame
+
+
 def record_expert_episode(
     env: SimEnv, seed: int, expert=None, steps_after_success: int = 0, pushes: PushConfig | None = None
 ) -> Episode:
@@ -76,7 +91,8 @@ def record_expert_episode(
     if the task is still solved at its last step. ``dones`` is 1 from the first success on.
 
     ``pushes`` (enabled): the executed command is pushed off the expert's path now and then and the
-    expert's own command is recorded (:mod:`isp.sim.pushes`), drawn from the episode's seed."""
+    expert's own command is recorded, and with a start offset the hand is first moved (unrecorded) to
+    a random pose near its reset pose (:mod:`isp.sim.pushes`), all drawn from the episode's seed."""
     import time
 
     if steps_after_success < 0:
@@ -84,9 +100,11 @@ def record_expert_episode(
     start = time.perf_counter()
     expert = expert if expert is not None else make_expert(env)
     frame = env.reset(seed=seed)
-    expert.reset()
     task_state = env.task_state()
     pusher = Pusher(pushes, seed) if pushes is not None and pushes.enabled else None
+    if pusher is not None and pushes.start_offset_m > 0.0:
+        frame = move_hand(env, pusher.start_offset())
+    expert.reset()
     obs_steps: dict[str, list[np.ndarray]] = {k: [] for k in OBS_KEYS}
     actions, actions10, states, rewards, dones, offsets = [], [], [], [], [], []
     held: list[tuple[np.ndarray, np.ndarray]] = []  # the rest of the current push
