@@ -17,7 +17,7 @@ from typing import Any, ClassVar
 import numpy as np
 from robosuite.environments.manipulation.manipulation_env import ManipulationEnv
 from robosuite.models.arenas import TableArena
-from robosuite.models.objects import MujocoObject
+from robosuite.models.objects import CompositeObject, MujocoObject
 from robosuite.models.tasks import ManipulationTask
 from robosuite.utils.mjcf_utils import CustomMaterial
 from robosuite.utils.observables import Observable, sensor
@@ -51,6 +51,31 @@ def wood(texture: str, name: str) -> CustomMaterial:
         tex_attrib={"type": "cube"},
         mat_attrib={"texrepeat": "1 1", "specular": "0.4", "shininess": "0.1"},
     )
+
+
+Geom = tuple[str, str, tuple, tuple, tuple, CustomMaterial]
+
+
+def composite(name: str, geoms: list[Geom], half: tuple, sites: list[dict] | None = None, density: float = 100.0) -> CompositeObject:
+    """A jointless CompositeObject of (name, type, size, position, quat (wxyz), material) geoms,
+    positions about its centre, ``half`` its bounding box's half size."""
+    obj = CompositeObject(
+        name=name,
+        total_size=half,
+        geom_types=[g[1] for g in geoms],
+        geom_sizes=[g[2] for g in geoms],
+        geom_locations=[g[3] for g in geoms],
+        geom_quats=[g[4] for g in geoms],
+        geom_names=[g[0] for g in geoms],
+        geom_materials=[g[5].mat_attrib["name"] for g in geoms],
+        density=density,
+        locations_relative_to_center=True,
+        joints=None,
+        sites=sites,
+    )
+    for material in {g[5].mat_attrib["name"]: g[5] for g in geoms}.values():
+        obj.append_material(material)
+    return obj
 
 
 def yaw_pose(model, body: int) -> np.ndarray:
@@ -199,4 +224,4 @@ class TabletopTask(ManipulationEnv):
         return float(self._check_success()) * (1.0 if self.reward_scale is None else self.reward_scale)
 
 
-__all__ = ["Placement", "TabletopTask", "set_yaw_pose", "wood", "yaw_pose"]
+__all__ = ["Placement", "TabletopTask", "composite", "set_yaw_pose", "wood", "yaw_pose"]

@@ -32,17 +32,12 @@ joint above -0.01 m).
 from __future__ import annotations
 
 import numpy as np
-from robosuite.models.objects import (
-    CompositeBodyObject,
-    CompositeObject,
-    HammerObject,
-    MujocoObject,
-)
-from robosuite.utils.mjcf_utils import CustomMaterial, find_elements, new_element
+from robosuite.models.objects import CompositeBodyObject, HammerObject, MujocoObject
+from robosuite.utils.mjcf_utils import find_elements, new_element
 from robosuite.utils.observables import sensor
 
 from isp.errors import ConfigError
-from isp.sim.tabletop import Placement, TabletopTask, set_yaw_pose, wood, yaw_pose
+from isp.sim.tabletop import Placement, TabletopTask, composite, set_yaw_pose, wood, yaw_pose
 
 # (name, half size, position) of the housing's boxes, in the cabinet frame
 HOUSING_BOXES = (
@@ -78,41 +73,19 @@ _ALONG_Y = (np.cos(np.pi / 4), np.sin(np.pi / 4), 0.0, 0.0)  # (w, x, y, z): cyl
 _ALONG_X = (np.cos(np.pi / 4), 0.0, np.sin(np.pi / 4), 0.0)  # cylinder axis z -> x
 
 
-def _composite(name: str, geoms: list[tuple[str, str, tuple, tuple, tuple, CustomMaterial]], half: tuple, sites=None):
-    """A jointless CompositeObject of (name, type, size, position, quat, material) geoms, positions
-    about its origin."""
-    obj = CompositeObject(
-        name=name,
-        total_size=half,
-        geom_types=[g[1] for g in geoms],
-        geom_sizes=[g[2] for g in geoms],
-        geom_locations=[g[3] for g in geoms],
-        geom_quats=[g[4] for g in geoms],
-        geom_names=[g[0] for g in geoms],
-        geom_materials=[g[5].mat_attrib["name"] for g in geoms],
-        density=100.0,
-        locations_relative_to_center=True,
-        joints=None,
-        sites=sites,
-    )
-    for material in {g[5].mat_attrib["name"]: g[5] for g in geoms}.values():
-        obj.append_material(material)
-    return obj
-
-
 class CabinetObject(CompositeBodyObject):
     """A fixed box housing with a drawer on a slide joint (see the module docstring)."""
 
     def __init__(self, name: str = "CabinetObject"):
         identity = (1.0, 0.0, 0.0, 0.0)
         red, light = wood("WoodRed", "cabinet_wood"), wood("WoodLight", "handle_wood")
-        housing = _composite("housing", [(n, "box", s, p, identity, red) for n, s, p in HOUSING_BOXES], half=(0.118, 0.112, 0.065))
+        housing = composite("housing", [(n, "box", s, p, identity, red) for n, s, p in HOUSING_BOXES], half=(0.118, 0.112, 0.065))
         handle = [
             ("handle_left", "cylinder", (HANDLE_RADIUS, STANDOFF_HALF_LENGTH), (-STANDOFF_X, -0.13, 0.04), _ALONG_Y, light),
             ("handle_right", "cylinder", (HANDLE_RADIUS, STANDOFF_HALF_LENGTH), (STANDOFF_X, -0.13, 0.04), _ALONG_Y, light),
             ("handle_bar", "cylinder", (HANDLE_RADIUS, HANDLE_HALF_LENGTH), HANDLE_POS, _ALONG_X, light),
         ]
-        drawer = _composite(
+        drawer = composite(
             "drawer",
             [(n, "box", s, p, identity, red) for n, s, p in DRAWER_BOXES] + handle,
             half=(0.095, 0.17, 0.053),

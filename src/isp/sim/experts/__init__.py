@@ -5,6 +5,7 @@ from __future__ import annotations
 from isp.errors import ConfigError
 from isp.sim.env import SimEnv
 from isp.sim.experts.base import WaypointExpert
+from isp.sim.experts.coffee_expert import CoffeeExpert
 from isp.sim.experts.hammer_expert import HammerCleanupExpert
 from isp.sim.experts.tasks import (
     LiftExpert,
@@ -27,6 +28,7 @@ EXPERTS: dict[str, type[WaypointExpert]] = {
     "threading_d0": ThreadingExpert,
     "three_piece_assembly_d0": ThreePieceAssemblyExpert,
     "hammer_cleanup_d1": HammerCleanupExpert,
+    "coffee_d2": CoffeeExpert,
 }
 
 
