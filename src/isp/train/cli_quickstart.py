@@ -4,12 +4,14 @@ Nothing is downloaded: the scripted expert of the ``lift`` task writes 50 demons
 (seeds 0-49, 48x48 eye-in-hand images, used whole: no random crop), ISP-SO(2)
 (``isp_so2``, preset ``small``: the full ISP network at CPU widths, predicting the clean chunk
 relative to the current pose from the last image and two steps of proprioception; with 8 group
-elements it is cheaper to train than ISP-SO(3), which has 60) trains for a fixed time budget
-without the rotation
+elements it is cheaper to train than ISP-SO(3), which has 60) trains for 1,250 steps (``--steps``;
+``--minutes``, default 9, caps the training time on a slow machine) without the rotation
 augmentation (a CPU budget is spent on fitting the demos), and the EMA policy is evaluated on 50
-held-out seeded episodes of 120 steps (seeds 100000-100049) in 2 simulator workers. Each stage prints what it
-does and how long it took. On a 2-core machine it takes about 14 minutes (``--minutes`` sets
-the training budget).
+held-out seeded episodes of 120 steps (seeds 100000-100049) in 2 simulator workers. Each stage prints
+what it does and how long it took. A step budget rather than a time budget: in development runs a
+longer run scored lower in closed loop (training seed 1: 54% after 1,250 steps, 30% after 2,900;
+seed 2: 40% and 28% after 2,340), so a faster machine must not train longer; the step count also
+makes the run the same on every machine. On a 2-core machine it takes 8-13 minutes.
 
 Layout: ``OUT/data/lift_<N>demos.hdf5`` and the run directory ``OUT/run`` (see ``isp train``).
 Re-running with the same ``--out`` reuses the demos and refuses to overwrite the run.
@@ -27,22 +29,25 @@ TASK = "lift"
 POLICY = "isp_so2"
 PRESET = "small"
 IMAGE_SIZE = 48
+STEPS = 1250
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", default="runs/quickstart", help="output directory (default runs/quickstart)")
     parser.add_argument("--demos", type=int, default=50, help="scripted-expert demos to generate (default 50)")
-    parser.add_argument("--minutes", type=float, default=9.0, help="training time budget in minutes (default 9)")
+    parser.add_argument("--steps", type=int, default=STEPS, help=f"training steps (default {STEPS})")
+    parser.add_argument("--minutes", type=float, default=9.0, help="cap on the training time in minutes (default 9)")
     parser.add_argument("--episodes", type=int, default=50, help="evaluation episodes (default 50)")
     parser.add_argument("--workers", type=int, default=2, help="simulator worker processes (default 2)")
     parser.add_argument("--seed", type=int, default=0, help="training seed: initialisation, data order (default 0)")
     parser.add_argument("--device", default="cpu", help="torch device (default cpu)")
 
 
-def quickstart_overrides(minutes: float, episodes: int, workers: int) -> dict[str, str]:
-    """The CPU run: constant lr after a short warm-up (the step count depends on the machine), no
-    rotation augmentation, evaluation only at the end, 8 DDIM steps per prediction."""
+def quickstart_overrides(minutes: float, episodes: int, workers: int, steps: int = STEPS) -> dict[str, str]:
+    """The CPU run: ``steps`` optimiser steps (at most ``minutes``), constant lr after a short warm-up,
+    no rotation augmentation, evaluation only at the end, 8 DDIM steps per prediction."""
     return {
+        "train.max_steps": str(steps),
         "train.batch_size": "32",
         "train.lr": "1e-3",
         "train.lr_scheduler": "constant_with_warmup",
@@ -72,12 +77,12 @@ def run(args: argparse.Namespace) -> int:
 
     if args.demos < 2:
         raise ConfigError(f"--demos must be >= 2 (one is held out for validation), got {args.demos}")
-    if not args.minutes > 0 or args.episodes < 1 or args.workers < 1:
-        raise ConfigError("--minutes must be positive, --episodes and --workers at least 1")
+    if not args.minutes > 0 or args.steps < 1 or args.episodes < 1 or args.workers < 1:
+        raise ConfigError("--minutes must be positive, --steps, --episodes and --workers at least 1")
     out = Path(args.out)
     dataset = out / "data" / f"{TASK}_{args.demos}demos.hdf5"
     run_dir = out / "run"
-    overrides = quickstart_overrides(args.minutes, args.episodes, args.workers)
+    overrides = quickstart_overrides(args.minutes, args.episodes, args.workers, args.steps)
     overrides["train.device"] = args.device
     overrides["train.seed"] = str(args.seed)
     config = build_run_config(POLICY, dataset, n_demos=args.demos, preset=PRESET, overrides=overrides)
@@ -92,7 +97,8 @@ def run(args: argparse.Namespace) -> int:
     timings.append(("demos", time.perf_counter() - t))
     print(f"[quickstart 1/2] {summary.demos} demos ready in {timings[-1][1]:.0f} s", flush=True)
 
-    print(f"[quickstart 2/2] training {POLICY} (preset {PRESET}) for {args.minutes:g} min on {args.device}, then "
+    print(f"[quickstart 2/2] training {POLICY} (preset {PRESET}) for {args.steps} steps (at most {args.minutes:g} min) "
+          f"on {args.device}, then "
           f"evaluating {args.episodes} episodes -> {run_dir}", flush=True)
     t = time.perf_counter()
     result = train(config, run_dir)
