@@ -42,8 +42,8 @@ class Placement:
     axis: str = "z"
 
 
-def wood(texture: str, name: str) -> CustomMaterial:
-    """One of robosuite's wood textures as a material named ``<name>_mat``."""
+def textured(texture: str, name: str) -> CustomMaterial:
+    """One of robosuite's textures (e.g. ``WoodRed``, ``Ceramic``) as a material named ``<name>_mat``."""
     return CustomMaterial(
         texture=texture,
         tex_name=name,
@@ -224,4 +224,4 @@ class TabletopTask(ManipulationEnv):
         return float(self._check_success()) * (1.0 if self.reward_scale is None else self.reward_scale)
 
 
-__all__ = ["Placement", "TabletopTask", "composite", "set_yaw_pose", "wood", "yaw_pose"]
+__all__ = ["Placement", "TabletopTask", "composite", "set_yaw_pose", "textured", "yaw_pose"]

@@ -235,6 +235,7 @@ TASKS: dict[str, TaskSpec] = {
         TaskSpec("three_piece_assembly_d0", "ThreePieceAssembly_D0", 500, tier=2, module="isp.sim.tasks_three_piece"),
         TaskSpec("hammer_cleanup_d1", "HammerCleanup_D1", 500, tier=2, module="isp.sim.tasks_hammer"),
         TaskSpec("coffee_d2", "Coffee_D2", 400, tier=2, module="isp.sim.tasks_coffee"),
+        TaskSpec("mug_cleanup_d1", "MugCleanup_D1", 500, tier=2, module="isp.sim.tasks_mug"),
     )
 }
 

@@ -40,7 +40,7 @@ from robosuite.models.objects import CompositeBodyObject, CompositeObject, Mujoc
 from robosuite.utils.mjcf_utils import CustomMaterial
 from robosuite.utils.observables import sensor
 
-from isp.sim.tabletop import Placement, TabletopTask, composite
+from isp.sim.tabletop import Placement, TabletopTask, composite, textured
 
 BODY_HALF, BODY_POS = (0.0865, 0.1005, 0.1105), (0.0, -0.05, 0.0)
 BASE_HALF, BASE_POS = (0.042, 0.05, 0.005), (0.0, 0.1005, -0.1055)
@@ -60,16 +60,6 @@ POD_HALF_HEIGHT = 0.0231
 POD_RIM_RADIUS, POD_RIM_BOTTOM = 0.0225, 0.0231 - 0.016  # rim from here (pod frame) to the top
 POD_BODY_RADIUS = 0.019
 POD_DENSITY = 100.0
-
-
-def _material(texture: str, name: str) -> CustomMaterial:
-    return CustomMaterial(
-        texture=texture,
-        tex_name=name,
-        mat_name=f"{name}_mat",
-        tex_attrib={"type": "cube"},
-        mat_attrib={"texrepeat": "1 1", "specular": "0.4", "shininess": "0.1"},
-    )
 
 
 def _z_turn(angle: float) -> tuple[float, float, float, float]:
@@ -117,8 +107,8 @@ class CoffeeMachineObject(CompositeBodyObject):
 
     def __init__(self, name: str = "coffee_machine"):
         identity = (1.0, 0.0, 0.0, 0.0)
-        dark, silver = _material("Metal", "machine_body"), _material("SteelBrushed", "machine_lid")
-        red = _material("WoodRed", "pod_holder")
+        dark, silver = textured("Metal", "machine_body"), textured("SteelBrushed", "machine_lid")
+        red = textured("WoodRed", "pod_holder")
         housing = composite(
             "housing",
             [
@@ -165,7 +155,7 @@ class CoffeePodObject(CompositeObject):
     """A stepped cylinder: a rim over the top 16 mm on a narrower body (see the module docstring)."""
 
     def __init__(self, name: str = "coffee_pod"):
-        material = _material("Ceramic", "coffee_pod")
+        material = textured("Ceramic", "coffee_pod")
         rim_half = (POD_HALF_HEIGHT - POD_RIM_BOTTOM) / 2
         body_half = (POD_RIM_BOTTOM + POD_HALF_HEIGHT) / 2
         geoms = [

@@ -1,30 +1,19 @@
 """MimicGen's HammerCleanup D1, rebuilt asset-free on robosuite 1.5: open a drawer, put the hammer in,
-close the drawer. A :class:`isp.sim.tabletop.TabletopTask` (arena, samplers, pose sensors, reward).
+close the drawer. A :class:`isp.sim.cabinet.CabinetTask` (the drawer cabinet as a fixed body whose pose
+is episode task state; arena, samplers, pose sensors, reward from the tabletop base).
 
-Objects (primitive geoms only, robosuite's wood textures: red wood, a light wood handle; sizes are
-half-lengths in metres):
+Objects (primitive geoms only; sizes are half-lengths in metres):
 
 * hammer: robosuite's :class:`HammerObject` with MimicGen's arguments (box handle of half width
   0.012 and length in [0.045, 0.05], head density ratio 1). Its sizes, density and friction are
   drawn once from the environment's generator when the model is built (seeded by ``seed=``, so
   every process builds the same hammer); which way its head faces is drawn at every reset.
-* cabinet (``CabinetObject``): MimicGen's drawer cabinet rebuilt from boxes. A fixed housing
-  (overall 0.236 x 0.224 x 0.13 m; two side walls, back wall, floor, roof, two front posts) open towards the
-  cabinet's -y, and a drawer on a slide joint along the cabinet's y axis (range [-1, 0] m, 0 =
-  closed, negative = pulled out, damping 100, 7.85 kg as in MimicGen): a front panel, back and side
-  walls 0.028 high, the bottom plate ``CabinetObject_drawer_bottom`` (0.08 x 0.09 x 0.008) and a
-  handle bar along the cabinet's x axis (two cylinder stand-offs and a cylinder bar of radius
-  0.009) 0.16 m in front of the drawer's centre (site ``CabinetObject_drawer_handle``). As in
-  MimicGen's model, the drawer touches the housing nowhere until, about 0.145 m out, its back wall
-  catches on the front posts (a stop; a hard pull, some 100 N, can wedge it there).
+* cabinet: MimicGen's drawer cabinet rebuilt from boxes (:class:`isp.sim.cabinet.CabinetObject`).
 
 Scene (MimicGen's): table 0.8 x 0.8 x 0.05 at (-0.2, 0, 0.9), table friction (0.6, 0.005, 1e-4).
 Initial state of D1 (uniform, relative to the table offset): the hammer at x in [-0.2, 0.2], y in
 [-0.25, -0.13], 0.02 m above the table, turned in [0, 2 pi) about its lying axis; the cabinet at x
 in [0, 0.2], y in [0.2, 0.3] with yaw in [-pi/6, pi/6], its base at height 0.905, drawer closed.
-
-The cabinet is a fixed body, so its pose is part of the model, not of the MuJoCo state: it is drawn
-from ``env.rng`` at every reset and exposed through :meth:`HammerCleanup_D1.episode_task_state`.
 Success (MimicGen's): the hammer touches the drawer's bottom plate and the drawer is closed (slide
 joint above -0.01 m).
 """
@@ -32,121 +21,20 @@ joint above -0.01 m).
 from __future__ import annotations
 
 import numpy as np
-from robosuite.models.objects import CompositeBodyObject, HammerObject, MujocoObject
-from robosuite.utils.mjcf_utils import find_elements, new_element
-from robosuite.utils.observables import sensor
+from robosuite.models.objects import HammerObject, MujocoObject
 
-from isp.errors import ConfigError
-from isp.sim.tabletop import Placement, TabletopTask, composite, set_yaw_pose, wood, yaw_pose
-
-# (name, half size, position) of the housing's boxes, in the cabinet frame
-HOUSING_BOXES = (
-    ("left", (0.008, 0.112, 0.064), (-0.11, 0.0, 0.065)),
-    ("right", (0.008, 0.112, 0.064), (0.11, 0.0, 0.065)),
-    ("back", (0.102, 0.008, 0.064), (0.0, 0.092, 0.062)),
-    ("floor", (0.102, 0.102, 0.014), (0.0, -0.008, 0.004)),
-    ("roof", (0.102, 0.102, 0.008), (0.0, 0.01, 0.121)),
-    ("post_left", (0.012, 0.012, 0.064), (-0.102, -0.1, 0.065)),
-    ("post_right", (0.012, 0.012, 0.064), (0.102, -0.1, 0.065)),
-)
-# the drawer's boxes, in the drawer frame (its origin at DRAWER_POS in the cabinet frame)
-DRAWER_BOXES = (
-    ("front", (0.088, 0.010, 0.046), (0.0, -0.095, 0.007)),
-    ("back", (0.095, 0.008, 0.028), (0.0, 0.065, 0.008)),
-    ("left", (0.008, 0.084, 0.028), (-0.072, 0.0, 0.0)),
-    ("right", (0.008, 0.084, 0.028), (0.072, 0.0, 0.0)),
-    ("bottom", (0.08, 0.09, 0.008), (0.0, 0.0, -0.04)),
-)
-DRAWER_POS = (0.0, -0.01, 0.076)
-HANDLE_RADIUS = 0.009
-HANDLE_POS = (0.0, -0.16, 0.04)  # centre of the handle bar in the drawer frame
-HANDLE_HALF_LENGTH = 0.05 + HANDLE_RADIUS  # the bar spans the stand-offs' outer faces
-STANDOFF_HALF_LENGTH = 0.03
-STANDOFF_X = 0.05
-DRAWER_MASS = 7.85398  # MimicGen's drawer inertial (its geometry is nearly massless)
-DRAWER_DAMPING = 100.0
-DRAWER_RANGE = (-1.0, 0.0)
-CLOSED_ABOVE = -0.01  # slide joint position (m) above which the drawer counts as closed
-CABINET_Z = 0.905  # height of the cabinet's base (MimicGen fixes it)
-
-_ALONG_Y = (np.cos(np.pi / 4), np.sin(np.pi / 4), 0.0, 0.0)  # (w, x, y, z): cylinder axis z -> y
-_ALONG_X = (np.cos(np.pi / 4), 0.0, np.sin(np.pi / 4), 0.0)  # cylinder axis z -> x
+from isp.sim.cabinet import CabinetObject, CabinetTask
+from isp.sim.tabletop import Placement
 
 
-class CabinetObject(CompositeBodyObject):
-    """A fixed box housing with a drawer on a slide joint (see the module docstring)."""
-
-    def __init__(self, name: str = "CabinetObject"):
-        identity = (1.0, 0.0, 0.0, 0.0)
-        red, light = wood("WoodRed", "cabinet_wood"), wood("WoodLight", "handle_wood")
-        housing = composite("housing", [(n, "box", s, p, identity, red) for n, s, p in HOUSING_BOXES], half=(0.118, 0.112, 0.065))
-        handle = [
-            ("handle_left", "cylinder", (HANDLE_RADIUS, STANDOFF_HALF_LENGTH), (-STANDOFF_X, -0.13, 0.04), _ALONG_Y, light),
-            ("handle_right", "cylinder", (HANDLE_RADIUS, STANDOFF_HALF_LENGTH), (STANDOFF_X, -0.13, 0.04), _ALONG_Y, light),
-            ("handle_bar", "cylinder", (HANDLE_RADIUS, HANDLE_HALF_LENGTH), HANDLE_POS, _ALONG_X, light),
-        ]
-        drawer = composite(
-            "drawer",
-            [(n, "box", s, p, identity, red) for n, s, p in DRAWER_BOXES] + handle,
-            half=(0.095, 0.17, 0.053),
-            sites=[{"name": "handle", "pos": " ".join(str(v) for v in HANDLE_POS), "size": "0.005", "rgba": "0 0 0 0"}],
-        )
-        slide = {
-            "name": "slide",
-            "type": "slide",
-            "axis": "0 1 0",
-            "limited": "true",
-            "range": f"{DRAWER_RANGE[0]} {DRAWER_RANGE[1]}",
-            "damping": str(DRAWER_DAMPING),
-        }
-        super().__init__(
-            name=name,
-            objects=[housing, drawer],
-            object_locations=[(0.0, 0.0, 0.0), DRAWER_POS],
-            object_parents=[None, housing.root_body],
-            joints=None,
-            body_joints={drawer.root_body: [slide]},
-        )
-        body = find_elements(root=self._obj, tags="body", attribs={"name": self.drawer_body}, return_first=True)
-        body.insert(0, new_element("inertial", name=None, pos="0 0 0", mass=str(DRAWER_MASS), diaginertia="0.05 0.05 0.05"))
-
-    @property
-    def drawer_body(self) -> str:
-        return self.naming_prefix + "drawer_root"
-
-    @property
-    def housing_body(self) -> str:
-        return self.naming_prefix + "housing_root"
-
-    @property
-    def bottom_geom(self) -> str:
-        return self.naming_prefix + "drawer_bottom"
-
-    @property
-    def handle_site(self) -> str:
-        return self.naming_prefix + "drawer_handle"
-
-    # the placement sampler's footprint of the cabinet (MimicGen's values)
-    @property
-    def bottom_offset(self) -> np.ndarray:
-        return np.array([0.0, 0.0, -0.065])
-
-    @property
-    def top_offset(self) -> np.ndarray:
-        return np.array([0.0, 0.0, 0.065])
-
-    @property
-    def horizontal_radius(self) -> float:
-        return 0.15
-
-
-class HammerCleanup_D1(TabletopTask):
+class HammerCleanup_D1(CabinetTask):
     """Open the drawer, put the hammer in, close the drawer (MimicGen's HammerCleanup D1)."""
 
     TABLE_FULL_SIZE = (0.8, 0.8, 0.05)
     TABLE_OFFSET = (-0.2, 0.0, 0.9)
     TABLE_FRICTION = (0.6, 0.005, 0.0001)
     GRIPPER_TARGETS = ("hammer",)
+    CABINET_Z = 0.905
 
     def make_objects(self) -> dict[str, MujocoObject]:
         self.hammer = HammerObject(
@@ -162,70 +50,13 @@ class HammerCleanup_D1(TabletopTask):
             "cabinet": Placement(x=(0.0, 0.2), y=(0.2, 0.3), rotation=(-np.pi / 6, np.pi / 6), z_offset=0.03),
         }
 
-    def place(self, obj: MujocoObject, pos: np.ndarray, quat: np.ndarray) -> None:
-        """The hammer on its free joint; the cabinet (a fixed body) in the model, its base at CABINET_Z."""
-        if obj is self.cabinet:
-            self.set_cabinet_pose(np.array([pos[0], pos[1], CABINET_Z, 2 * np.arctan2(quat[3], quat[0])]))
-        else:
-            super().place(obj, pos, quat)
-
     def _setup_references(self) -> None:
         super()._setup_references()
-        model = self.sim.model
         self.hammer_body_id = self.obj_body_id["hammer"]
-        self.cabinet_body_id = self.obj_body_id["cabinet"]
-        self.drawer_body_id = model.body_name2id(self.cabinet.drawer_body)
-        self.drawer_qpos_addr = model.get_joint_qpos_addr(self.cabinet.joints[0])
-        self.handle_site_id = model.site_name2id(self.cabinet.handle_site)
-        self._cabinet_pose = yaw_pose(model, self.cabinet_body_id)
-
-    def extra_sensors(self) -> list:
-        data = self.sim.data
-
-        @sensor(modality="object")
-        def drawer_handle_pos(obs_cache):
-            return np.array(data.site_xpos[self.handle_site_id])
-
-        @sensor(modality="object")
-        def drawer_joint_pos(obs_cache):
-            return np.array([self.drawer_qpos])
-
-        return [drawer_handle_pos, drawer_joint_pos]
-
-    # ------------------------------------------------------------------ episode state
-    @property
-    def drawer_qpos(self) -> float:
-        """The drawer's slide joint (m): 0 closed, negative pulled out."""
-        return float(self.sim.data.qpos[self.drawer_qpos_addr])
-
-    @property
-    def cabinet_pose(self) -> np.ndarray:
-        """(4,) [x, y, z, yaw] of the cabinet in the world, as last set (the model holds it as a quaternion)."""
-        return self._cabinet_pose.copy()
-
-    def set_cabinet_pose(self, pose: np.ndarray) -> None:
-        pose = np.array(pose, dtype=np.float64)
-        if pose.shape != (4,) or not np.all(np.isfinite(pose)):
-            raise ConfigError(f"HammerCleanup_D1 cabinet_pose: expected a finite (4,) [x, y, z, yaw], got shape {pose.shape}")
-        self._cabinet_pose = pose
-        set_yaw_pose(self.sim.model, self.cabinet_body_id, pose)
-        self.sim.forward()
-
-    def episode_task_state(self) -> dict[str, np.ndarray]:
-        """Episode randomness outside the MuJoCo state (see ``SimEnv.task_state``)."""
-        return {"cabinet_pose": self.cabinet_pose}
-
-    def set_episode_task_state(self, state: dict[str, np.ndarray]) -> None:
-        if set(state) != {"cabinet_pose"}:
-            raise ConfigError(f"HammerCleanup_D1 task state needs exactly 'cabinet_pose', got keys {sorted(state)}")
-        self.set_cabinet_pose(state["cabinet_pose"])
 
     # ------------------------------------------------------------------ task
     def hammer_in_drawer(self) -> bool:
         return bool(self.check_contact(self.cabinet.bottom_geom, self.hammer))
-
-    def drawer_closed(self) -> bool:
-        return self.drawer_qpos > CLOSED_ABOVE
 
     def _check_success(self) -> bool:
         """The hammer touches the drawer's bottom plate and the drawer is closed."""

@@ -23,7 +23,7 @@ from __future__ import annotations
 import numpy as np
 from robosuite.models.objects import CompositeObject, MujocoObject
 
-from isp.sim.tabletop import Placement, TabletopTask, wood
+from isp.sim.tabletop import Placement, TabletopTask, textured
 
 LOW_FRICTION = (0.3, 5e-3, 1e-4)  # needle bar and ring: slides through easily
 
@@ -68,7 +68,7 @@ class NeedleObject(CompositeObject):
         super().__init__(
             name=name, total_size=self.TOTAL_HALF, density=100.0, locations_relative_to_center=True, obj_types="all", **geoms.args
         )
-        self.append_material(wood("WoodDark", "darkwood"))
+        self.append_material(textured("WoodDark", "darkwood"))
 
 
 class RingTripodObject(CompositeObject):
@@ -112,7 +112,7 @@ class RingTripodObject(CompositeObject):
             obj_types="all",
             **geoms.args,
         )
-        self.append_material(wood("WoodLight", "lightwood"))
+        self.append_material(textured("WoodLight", "lightwood"))
 
 
 class Threading_D0(TabletopTask):

@@ -28,7 +28,7 @@ import numpy as np
 from robosuite.models.objects import CompositeObject, MujocoObject
 from robosuite.utils.mjcf_utils import CustomMaterial
 
-from isp.sim.tabletop import Placement, TabletopTask, wood
+from isp.sim.tabletop import Placement, TabletopTask, textured
 
 # (lower voxel corner, upper voxel corner), integer voxel indices (x, y, z) in the piece's bounding box
 Block = tuple[tuple[int, int, int], tuple[int, int, int]]
@@ -95,7 +95,7 @@ class ThreePieceAssembly_D0(TabletopTask):
     GRIPPER_TARGETS = ("piece_1", "piece_2")
 
     def make_objects(self) -> dict[str, MujocoObject]:
-        red = wood("WoodRed", "redwood")
+        red = textured("WoodRed", "redwood")
         self.base = block_object("base", BASE_UNIT, BASE_VOXELS, BASE_BLOCKS, red, DENSITIES["base"])
         self.piece_1 = block_object("piece_1", PIECE_1_UNIT, PIECE_1_VOXELS, PIECE_1_BLOCKS, red, DENSITIES["piece_1"])
         self.piece_2 = block_object("piece_2", PIECE_2_UNIT, PIECE_2_VOXELS, PIECE_2_BLOCKS, red, DENSITIES["piece_2"])

@@ -7,6 +7,7 @@ from isp.sim.env import SimEnv
 from isp.sim.experts.base import WaypointExpert
 from isp.sim.experts.coffee_expert import CoffeeExpert
 from isp.sim.experts.hammer_expert import HammerCleanupExpert
+from isp.sim.experts.mug_expert import MugCleanupExpert
 from isp.sim.experts.tasks import (
     LiftExpert,
     NutAssemblyExpert,
@@ -29,6 +30,7 @@ EXPERTS: dict[str, type[WaypointExpert]] = {
     "three_piece_assembly_d0": ThreePieceAssemblyExpert,
     "hammer_cleanup_d1": HammerCleanupExpert,
     "coffee_d2": CoffeeExpert,
+    "mug_cleanup_d1": MugCleanupExpert,
 }
 
 

@@ -20,7 +20,7 @@ from collections.abc import Iterator
 
 import numpy as np
 
-from isp.sim.experts.base import CLOSE, OPEN, Move, down, gripper_yaw, wrap, yaw_of
+from isp.sim.experts.base import CLOSE, Move, down, gripper_yaw, wrap, yaw_of
 from isp.sim.experts.tasks import PrimitiveExpert
 from isp.sim.tasks_coffee import HOLDER_HALF_HEIGHT, LID_HALF, LID_POS, POD_HALF_HEIGHT
 
@@ -39,7 +39,6 @@ class CoffeeExpert(PrimitiveExpert):
     press_y = LID_POS[1] + 0.02  # machine-frame y where the lid is pressed
     press_z = LID_POS[2] + LID_HALF[2] + 0.006  # grip-site height: the fingertips 4 mm into the closed lid
     pod_tries = 2
-    still_tol = 0.0005  # m per step: the hand counts as still (before a grasp)
 
     # -------------------------------------------------------------- scene
     @property
@@ -65,28 +64,21 @@ class CoffeeExpert(PrimitiveExpert):
         return self.grasp_yaw(yaw_of(self.machine()[1]) - np.pi / 2, 2)
 
     # -------------------------------------------------------------- pod
+    def approach_rotation(self, pos: np.ndarray, yaw: float) -> np.ndarray:
+        """Straight down: a hand leaned at the grasp would hold the pod tilted over the holder."""
+        return down(yaw)
+
     def pick_pod(self) -> Iterator[Move]:
-        """Up to ``carry_z`` first (the hand starts just over the machine), over the pod, slowly down
-        onto its rim and close, with the fingers across the direction to the robot's base. No servoing
-        on the measured hand position: near the base the arm sways along that direction for a while
-        after each move, and a correction measured then sends the hand off the pod."""
+        """Up to ``carry_z`` first (the hand starts just over the machine), then the grasp by the rim with
+        the fingers across the direction to the robot's base (along which the arm sways near it)."""
         radial, _ = self._radial(self.pod())
-        rot = down(self.grasp_yaw(float(np.arctan2(radial[1], radial[0])), 2))
+        yaw = self.grasp_yaw(float(np.arctan2(radial[1], radial[0])), 2)
+
+        def locate() -> tuple[np.ndarray, float]:
+            return self.pod() + [0.0, 0.0, POD_HALF_HEIGHT - self.grip_below_top], yaw
+
         yield from self.lift_to(self.carry_z)
-        for _ in range(self.grasp_tries):
-            grip = self.pod() + [0.0, 0.0, POD_HALF_HEIGHT - self.grip_below_top]
-            yield Move(grip + [0.0, 0.0, self.carry_z - grip[2]], rot, OPEN)
-            yield Move(grip + [0.0, 0.0, self.approach], rot, OPEN, speed=0.5)
-            yield from self.wait_still(max_steps=40, tol=self.still_tol, still_steps=4)
-            grip = self.pod() + [0.0, 0.0, POD_HALF_HEIGHT - self.grip_below_top]
-            yield Move(grip, rot, OPEN, speed=0.3)
-            yield from self.wait_still(max_steps=40, tol=self.still_tol, still_steps=4)
-            yield Move(grip, rot, CLOSE, settle=self.close_steps)
-            yield from self.wait_fingers()
-            if self.holding():
-                return
-            yield Move(grip, rot, OPEN, settle=4)
-            yield Move(grip + [0.0, 0.0, self.approach], rot, OPEN)
+        yield from self.grasp_still(locate, self.approach, self.carry_z)
 
     def insert_pod(self) -> Iterator[Move]:
         """Carry the pod over the holder, turning the hand to :meth:`hand_yaw`, lower it and let it go."""

@@ -36,7 +36,7 @@ from isp.sim.experts.base import (
 )
 from isp.sim.experts.tasks import PrimitiveExpert
 
-# drawer geometry (drawer frame, metres; see isp.sim.tasks_hammer)
+# drawer geometry (drawer frame, metres; see isp.sim.cabinet)
 BOTTOM_TOP = -0.04 + 0.008  # top face of the bottom plate
 INTERIOR_BACK = 0.065 - 0.008  # inner face of the back wall
 INTERIOR_FRONT = -0.095 + 0.010  # inner face of the front panel
@@ -264,10 +264,10 @@ class HammerCleanupExpert(PrimitiveExpert):
         yield from self.let_go(rise=0.1)
         return True
 
-    def wait_still(self, max_steps: int = 20, tol: float = 0.0015) -> Iterator[Move]:
+    def wait_still(self, max_steps: int = 20, tol: float = 0.0015, still_steps: int = 2) -> Iterator[Move]:
         """As the base class, with a looser stillness (1.5 mm per step) and a shorter cap: near the robot's
         base the arm sways for many steps, and four grasps and a carry have to fit into 500 steps."""
-        yield from super().wait_still(max_steps=max_steps, tol=tol)
+        yield from super().wait_still(max_steps=max_steps, tol=tol, still_steps=still_steps)
 
     def hammer_inside(self) -> bool:
         """The hammer's origin within the drawer's inside (drawer frame), below its walls' tops."""

@@ -119,6 +119,45 @@ class PrimitiveExpert(WaypointExpert):
             yield Move(self.target[0], rot, OPEN, settle=4)
             yield Move(self.target[0] + [0.0, 0.0, height], rot, OPEN)
 
+    def settle_over(self, pos: np.ndarray, rot: np.ndarray, tol: float, iterations: int = 3) -> Iterator[Move]:
+        """Wait until the grip site moves less than ``tol`` metres per step for 4 steps, then correct
+        the command by the horizontal error left (the arm's steady error; measured while it still swayed,
+        the correction would be wrong), up to ``iterations`` times while it exceeds 2 mm."""
+        for _ in range(iterations):
+            yield from self.wait_still(max_steps=40, tol=tol, still_steps=4)
+            error = pos - self.env.eef_pose()[0]
+            error[2] = 0.0
+            if np.linalg.norm(error) < 0.002:
+                return
+            error *= min(1.0, self.max_correction / float(np.linalg.norm(error)))
+            yield Move(self.target[0] + error, rot, OPEN, settle=2)
+
+    def grasp_still(
+        self, locate: Callable[[], tuple[np.ndarray, float]], approach: float, transit_z: float, tol: float = 0.0005
+    ) -> Iterator[Move]:
+        """As :meth:`grasp`, servoing only once the arm is still: over the grasp point at ``transit_z``,
+        slowly down to ``approach`` above it (:meth:`settle_over`), slowly onto it keeping the
+        correction, :meth:`settle_over` again, close. Near the robot's base the arm sways for a while
+        after each move, and a correction measured then sends the hand off a small object."""
+        for _ in range(self.grasp_tries):
+            pos, yaw = locate()
+            rot = self.approach_rotation(pos, yaw)
+            above = pos + [0.0, 0.0, approach]
+            yield Move(np.array([pos[0], pos[1], transit_z]), rot, OPEN)
+            yield Move(above, rot, OPEN, speed=0.5)
+            yield from self.settle_over(above, rot, tol)
+            offset = self.target[0] - above
+            pos, yaw = locate()
+            rot = self.approach_rotation(pos, yaw)
+            yield Move(pos + offset, rot, OPEN, speed=0.3)
+            yield from self.settle_over(pos, rot, tol)
+            yield Move(self.target[0], rot, CLOSE, settle=self.close_steps)
+            yield from self.wait_fingers()
+            if self.holding():
+                return
+            yield Move(self.target[0], rot, OPEN, settle=4)
+            yield Move(self.target[0] + [0.0, 0.0, approach], rot, OPEN)
+
     def lift_to(self, z: float, settle: int = 2, speed: float = 1.0) -> Iterator[Move]:
         pos, rot = self.target
         yield Move(np.array([pos[0], pos[1], z]), rot, self._gripper, settle=settle, speed=speed)
