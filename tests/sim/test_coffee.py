@@ -8,6 +8,7 @@ import pytest
 from isp.sim.env import make_env
 from isp.sim.tasks import TASKS
 from isp.sim.tasks_coffee import HOLDER_FLOOR_HALF, HOLDER_FLOOR_Z, POD_HALF_HEIGHT
+from expert_run import run_expert_in_small_steps
 
 
 @pytest.fixture(scope="module")
@@ -140,22 +141,7 @@ def test_holding_still_never_succeeds(env):
 
 @pytest.mark.parametrize("seed", [0, 3])
 def test_expert_inserts_the_pod_and_closes_the_lid_in_small_steps(env, seed):
-    from isp.geometry.rotations import rot6d_to_matrix
-    from isp.sim.experts import make_expert
-    from isp.sim.experts.base import rotation_angle
-
-    expert = make_expert(env)
-    env.reset(seed=seed)
-    expert.reset()
-    previous = env.current_action()
-    for _ in range(env.horizon):
-        action = expert.act()
-        assert np.linalg.norm(action[:3] - previous[:3]) <= 0.015 + 1e-9
-        assert rotation_angle(rot6d_to_matrix(previous[3:9]), rot6d_to_matrix(action[3:9])) <= 0.08 + 1e-9
-        _, _, done, info = env.step(action)
-        previous = action
-        if done:
-            break
+    info = run_expert_in_small_steps(env, seed)
     assert info["success"] and env.robosuite_env.pod_in_holder()
 
 

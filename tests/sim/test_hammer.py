@@ -4,6 +4,7 @@ import pytest
 from isp.errors import ConfigError
 from isp.sim.env import make_env
 from isp.sim.tasks import TASKS
+from expert_run import run_expert_in_small_steps
 
 
 @pytest.fixture(scope="module")
@@ -154,22 +155,7 @@ def test_object_observations(env):
 
 
 def test_expert_opens_fills_and_closes_the_drawer_in_small_steps(env):
-    from isp.geometry.rotations import rot6d_to_matrix
-    from isp.sim.experts import make_expert
-    from isp.sim.experts.base import rotation_angle
-
-    expert = make_expert(env)
     for seed in (0, 1):
-        env.reset(seed=seed)
-        expert.reset()
-        opened, previous = False, env.current_action()
-        for _ in range(env.horizon):
-            action = expert.act()
-            assert np.linalg.norm(action[:3] - previous[:3]) <= 0.015 + 1e-9
-            assert rotation_angle(rot6d_to_matrix(previous[3:9]), rot6d_to_matrix(action[3:9])) <= 0.08 + 1e-9
-            _, _, done, info = env.step(action)
-            opened |= env.robosuite_env.drawer_qpos < -0.1
-            previous = action
-            if done:
-                break
-        assert info["success"] and opened, f"seed {seed}"
+        opened = []
+        info = run_expert_in_small_steps(env, seed, lambda: opened.append(env.robosuite_env.drawer_qpos < -0.1))
+        assert info["success"] and any(opened), f"seed {seed}"

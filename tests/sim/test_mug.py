@@ -10,6 +10,7 @@ from isp.sim.cabinet import CabinetObject
 from isp.sim.env import make_env
 from isp.sim.tasks import TASKS
 from isp.sim.tasks_mug import MUG_HALF_HEIGHT
+from expert_run import run_expert_in_small_steps
 
 BOTTOM_TOP = -0.04 + 0.008  # the drawer's bottom plate's top face in the drawer frame
 
@@ -122,24 +123,9 @@ def test_holding_still_never_succeeds():
 
 @pytest.mark.parametrize("seed", [0, 6])
 def test_expert_opens_fills_and_closes_the_drawer_in_small_steps(env, seed):
-    from isp.geometry.rotations import rot6d_to_matrix
-    from isp.sim.experts import make_expert
-    from isp.sim.experts.base import rotation_angle
-
-    expert = make_expert(env)
-    env.reset(seed=seed)
-    expert.reset()
-    opened, previous = False, env.current_action()
-    for _ in range(env.horizon):
-        action = expert.act()
-        assert np.linalg.norm(action[:3] - previous[:3]) <= 0.015 + 1e-9
-        assert rotation_angle(rot6d_to_matrix(previous[3:9]), rot6d_to_matrix(action[3:9])) <= 0.08 + 1e-9
-        _, _, done, info = env.step(action)
-        opened |= env.robosuite_env.drawer_qpos < -0.1
-        previous = action
-        if done:
-            break
-    assert info["success"] and opened
+    opened = []
+    info = run_expert_in_small_steps(env, seed, lambda: opened.append(env.robosuite_env.drawer_qpos < -0.1))
+    assert info["success"] and any(opened)
 
 
 @pytest.mark.slow

@@ -7,7 +7,7 @@ the gripper's current yaw, so the wrist never turns more than 45 (or 90) degrees
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Generator, Iterator
 from typing import ClassVar
 
 import mujoco
@@ -112,12 +112,19 @@ class PrimitiveExpert(WaypointExpert):
             yield Move(pos + offset, rot, OPEN, speed=0.5)
             yield from self.servo(pos, rot, OPEN, iterations=1)
             yield from self.wait_still()
-            yield Move(self.target[0], rot, CLOSE, settle=self.close_steps)
-            yield from self.wait_fingers()
-            if self.holding():
+            if (yield from self.close_or_back_off(rot, height)):
                 return
-            yield Move(self.target[0], rot, OPEN, settle=4)
-            yield Move(self.target[0] + [0.0, 0.0, height], rot, OPEN)
+
+    def close_or_back_off(self, rot: np.ndarray, height: float) -> Generator[Move, None, bool]:
+        """Close the hand where it is; if it holds nothing, open it and back off ``height`` upwards.
+        Returns (as the generator's value) whether it holds something."""
+        yield Move(self.target[0], rot, CLOSE, settle=self.close_steps)
+        yield from self.wait_fingers()
+        if self.holding():
+            return True
+        yield Move(self.target[0], rot, OPEN, settle=4)
+        yield Move(self.target[0] + [0.0, 0.0, height], rot, OPEN)
+        return False
 
     def settle_over(self, pos: np.ndarray, rot: np.ndarray, tol: float, iterations: int = 3) -> Iterator[Move]:
         """Wait until the grip site moves less than ``tol`` metres per step for 4 steps, then correct
@@ -151,12 +158,8 @@ class PrimitiveExpert(WaypointExpert):
             rot = self.approach_rotation(pos, yaw)
             yield Move(pos + offset, rot, OPEN, speed=0.3)
             yield from self.settle_over(pos, rot, tol)
-            yield Move(self.target[0], rot, CLOSE, settle=self.close_steps)
-            yield from self.wait_fingers()
-            if self.holding():
+            if (yield from self.close_or_back_off(rot, approach)):
                 return
-            yield Move(self.target[0], rot, OPEN, settle=4)
-            yield Move(self.target[0] + [0.0, 0.0, approach], rot, OPEN)
 
     def lift_to(self, z: float, settle: int = 2, speed: float = 1.0) -> Iterator[Move]:
         pos, rot = self.target
