@@ -11,7 +11,7 @@ held-out seeded episodes of 120 steps (seeds 100000-100049) in 2 simulator worke
 what it does and how long it took. A step budget rather than a time budget: in development runs a
 longer run scored lower in closed loop (training seed 1: 54% after 1,250 steps, 30% after 2,900;
 seed 2: 40% and 28% after 2,340), so a faster machine must not train longer; the step count also
-makes the run the same on every machine. On a 2-core machine it takes 8-13 minutes.
+makes the run the same on every machine. On an idle 2-core machine it takes about 7 minutes.
 
 Layout: ``OUT/data/lift_<N>demos.hdf5`` and the run directory ``OUT/run`` (see ``isp train``).
 Re-running with the same ``--out`` reuses the demos and refuses to overwrite the run.
