@@ -27,3 +27,20 @@ def run_expert_in_small_steps(env, seed: int, each_step: Callable[[], None] | No
         if done:
             break
     return info
+
+
+def assert_generated_demo_replays(task: str, tmp_path) -> None:
+    """``isp generate`` writes one demo of ``task`` that passes ``isp data check`` and replays open loop
+    to success from its seed."""
+    import functools
+
+    from isp.data import check
+    from isp.sim.agents import ReplayAgent
+    from isp.sim.evaluate import evaluate
+    from isp.sim.generate import generate
+
+    path = tmp_path / f"{task}.hdf5"
+    assert generate(task, 1, path, workers=1, seed=0, progress=False).demos == 1
+    assert check(path) == []
+    result = evaluate(functools.partial(ReplayAgent, path), task, [0], workers=1, progress=False)
+    assert result.success_rate == 1.0

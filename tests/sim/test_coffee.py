@@ -1,14 +1,12 @@
 """Coffee D2: MimicGen's initial distribution, the lid's hinge, the pod holder, the success check, the expert."""
 
-import functools
-
 import numpy as np
 import pytest
 
 from isp.sim.env import make_env
 from isp.sim.tasks import TASKS
 from isp.sim.tasks_coffee import HOLDER_FLOOR_HALF, HOLDER_FLOOR_Z, POD_HALF_HEIGHT
-from expert_run import run_expert_in_small_steps
+from expert_run import assert_generated_demo_replays, run_expert_in_small_steps
 
 
 @pytest.fixture(scope="module")
@@ -147,13 +145,4 @@ def test_expert_inserts_the_pod_and_closes_the_lid_in_small_steps(env, seed):
 
 @pytest.mark.slow
 def test_generated_demo_passes_the_checks_and_replays_to_success(tmp_path):
-    from isp.data import check
-    from isp.sim.agents import ReplayAgent
-    from isp.sim.evaluate import evaluate
-    from isp.sim.generate import generate
-
-    path = tmp_path / "coffee.hdf5"
-    assert generate("coffee_d2", 1, path, workers=1, seed=0, progress=False).demos == 1
-    assert check(path) == []
-    result = evaluate(functools.partial(ReplayAgent, path), "coffee_d2", [0], workers=1, progress=False)
-    assert result.success_rate == 1.0
+    assert_generated_demo_replays("coffee_d2", tmp_path)

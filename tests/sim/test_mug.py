@@ -1,7 +1,5 @@
 """MugCleanup D1: MimicGen's initial distribution, the cabinet pose as task state, the success check, the expert."""
 
-import functools
-
 import numpy as np
 import pytest
 
@@ -10,7 +8,7 @@ from isp.sim.cabinet import CabinetObject
 from isp.sim.env import make_env
 from isp.sim.tasks import TASKS
 from isp.sim.tasks_mug import MUG_HALF_HEIGHT
-from expert_run import run_expert_in_small_steps
+from expert_run import assert_generated_demo_replays, run_expert_in_small_steps
 
 BOTTOM_TOP = -0.04 + 0.008  # the drawer's bottom plate's top face in the drawer frame
 
@@ -130,13 +128,4 @@ def test_expert_opens_fills_and_closes_the_drawer_in_small_steps(env, seed):
 
 @pytest.mark.slow
 def test_generated_demo_passes_the_checks_and_replays_to_success(tmp_path):
-    from isp.data import check
-    from isp.sim.agents import ReplayAgent
-    from isp.sim.evaluate import evaluate
-    from isp.sim.generate import generate
-
-    path = tmp_path / "mug.hdf5"
-    assert generate("mug_cleanup_d1", 1, path, workers=1, seed=0, progress=False).demos == 1
-    assert check(path) == []
-    result = evaluate(functools.partial(ReplayAgent, path), "mug_cleanup_d1", [0], workers=1, progress=False)
-    assert result.success_rate == 1.0
+    assert_generated_demo_replays("mug_cleanup_d1", tmp_path)
