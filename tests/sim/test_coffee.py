@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from isp.sim.env import make_env
+from isp.sim.experts.base import quat_wxyz_to_matrix, yaw_of
 from isp.sim.tasks import TASKS
 from isp.sim.tasks_coffee import HOLDER_FLOOR_HALF, HOLDER_FLOOR_Z, POD_HALF_HEIGHT
 from expert_run import assert_generated_demo_replays, run_expert_in_small_steps
@@ -17,8 +18,7 @@ def env():
 
 
 def _yaw(quat_wxyz: np.ndarray) -> float:
-    w, x, y, z = quat_wxyz
-    return float(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
+    return yaw_of(quat_wxyz_to_matrix(np.asarray(quat_wxyz)))
 
 
 def _put_pod(env, pos: np.ndarray) -> None:

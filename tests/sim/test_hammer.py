@@ -4,6 +4,7 @@ import pytest
 from isp.errors import ConfigError
 from isp.sim.env import make_env
 from isp.sim.tasks import TASKS
+from drawer import place_in_drawer
 from expert_run import run_expert_in_small_steps
 
 
@@ -14,30 +15,15 @@ def env():
     env.close()
 
 
-def _drawer_frame(e) -> tuple[np.ndarray, np.ndarray]:
-    data = e.sim.data
-    return np.array(data.body_xpos[e.drawer_body_id]), np.array(data.body_xmat[e.drawer_body_id]).reshape(3, 3)
-
-
 def _put_hammer(env, drawer_q: float, local: tuple[float, float, float]) -> None:
     """Drawer slide at ``drawer_q``, hammer lying at ``local`` (drawer frame) turned with the cabinet; settle."""
     e = env.robosuite_env
-    sim = e.sim
-    sim.data.qpos[e.drawer_qpos_addr] = drawer_q
-    sim.forward()
-    pos, rot = _drawer_frame(e)
-    quat = sim.data.get_joint_qpos(e.hammer.joints[0])[3:].copy()  # lying as placed at reset
+    quat = e.sim.data.get_joint_qpos(e.hammer.joints[0])[3:].copy()  # lying as placed at reset
     yaw = e.cabinet_pose[3]
     turn = np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
     w1, v1, w2, v2 = turn[0], turn[1:], quat[0], quat[1:]
     quat = np.concatenate([[w1 * w2 - v1 @ v2], w1 * v2 + w2 * v1 + np.cross(v1, v2)])
-    sim.data.set_joint_qpos(e.hammer.joints[0], np.concatenate([pos + rot @ np.asarray(local), quat]))
-    sim.data.qvel[:] = 0.0
-    sim.forward()
-    env.reset_to(env.get_state())
-    hold = env.current_action()
-    for _ in range(15):
-        env.step(hold)
+    place_in_drawer(env, e.hammer.joints[0], drawer_q, local, quat, settle_steps=15)
 
 
 def test_registered_as_tier_two_with_mimicgen_horizon():

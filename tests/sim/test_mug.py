@@ -6,8 +6,10 @@ import pytest
 from isp.errors import ConfigError
 from isp.sim.cabinet import CabinetObject
 from isp.sim.env import make_env
+from isp.sim.experts.base import quat_wxyz_to_matrix, yaw_of
 from isp.sim.tasks import TASKS
 from isp.sim.tasks_mug import MUG_HALF_HEIGHT
+from drawer import place_in_drawer
 from expert_run import assert_generated_demo_replays, run_expert_in_small_steps
 
 BOTTOM_TOP = -0.04 + 0.008  # the drawer's bottom plate's top face in the drawer frame
@@ -21,29 +23,17 @@ def env():
 
 
 def _yaw(quat_wxyz: np.ndarray) -> float:
-    w, x, y, z = quat_wxyz
-    return float(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
+    return yaw_of(quat_wxyz_to_matrix(np.asarray(quat_wxyz)))
 
 
 def _put_mug(env, drawer_q: float, local: tuple[float, float, float], tilt: float = 0.0) -> None:
     """Drawer slide at ``drawer_q``, the mug at ``local`` (drawer frame) turned with the cabinet and
     tilted by ``tilt`` about the world x axis; let it settle."""
     e = env.robosuite_env
-    sim = e.sim
-    sim.data.qpos[e.drawer_qpos_addr] = drawer_q
-    sim.forward()
-    pos = np.array(sim.data.body_xpos[e.drawer_body_id])
-    rot = np.array(sim.data.body_xmat[e.drawer_body_id]).reshape(3, 3)
     yaw = e.cabinet_pose[3]
     cy, sy, cx, sx = np.cos(yaw / 2), np.sin(yaw / 2), np.cos(tilt / 2), np.sin(tilt / 2)
     quat = [cx * cy, sx * cy, -sx * sy, cx * sy]  # Rx(tilt) Rz(yaw), wxyz
-    sim.data.set_joint_qpos(e.cleanup_object.joints[0], np.concatenate([pos + rot @ np.asarray(local), quat]))
-    sim.data.qvel[:] = 0.0
-    sim.forward()
-    env.reset_to(env.get_state())
-    hold = env.current_action()
-    for _ in range(10):
-        env.step(hold)
+    place_in_drawer(env, e.cleanup_object.joints[0], drawer_q, local, quat, settle_steps=10)
 
 
 def test_registered_as_tier_two_with_mimicgen_horizon():
