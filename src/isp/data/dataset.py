@@ -71,6 +71,10 @@ class SequenceDataset(Dataset):
     def __len__(self) -> int:
         return len(self._episode)
 
+    def window_starts(self, indices: np.ndarray) -> np.ndarray:
+        """(N,) the step of each window's first observation in its episode (negative: padded start)."""
+        return self._start[np.asarray(indices, np.int64)]
+
     def set_epoch(self, epoch: int) -> None:
         """Epoch of the augmentation randomness (call before iterating; the DataLoader does it)."""
         self.epoch = int(epoch)
