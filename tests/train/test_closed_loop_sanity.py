@@ -8,7 +8,9 @@ sign after 1,500 steps; with the clean-chunk target 10 mm and 98%) and that the 
 least 4 of the 5 demos in closed loop from their seeds. Replay failed (0 of 5: the policy grasped
 and then held the cube at the lift threshold) until the demos went on past the first success
 (``isp generate --steps-after-success``, default 15): demos that ended at the threshold padded
-every late window with the threshold pose.
+every late window with the threshold pose. ISP-SO(2) ``small`` needs more steps than Diffusion
+Policy: on this 2-core machine 1,500 steps replayed 4 of 5 (11.7 mm open loop), 2,000 steps all 5
+(11.0 mm, 0.6 degrees, gripper 99%), so it trains 2,000 to keep a margin over the 4-of-5 bar.
 """
 
 from __future__ import annotations
@@ -44,6 +46,7 @@ OVERRIDES = {
 CASES = {
     # policy, preset, optimiser steps
     "diffusion_policy": ("diffusion_policy", "small", 1000),
+    "isp_so2": ("isp_so2", "small", 2000),
 }
 
 
