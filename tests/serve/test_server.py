@@ -22,7 +22,7 @@ from isp.serve import protocol
 from isp.serve.client import PolicyClient
 from isp.serve.protocol import ProtocolError, RemoteError, ServeConnectionError
 from isp.serve.server import PolicyServer, ServerThread, is_loopback
-from isp.serve.session import SeededAgent
+from isp.policies.agent import SeededAgent
 
 
 @pytest.fixture

@@ -134,3 +134,26 @@ def test_checkpoint_agent_factory_is_picklable_and_builds_a_working_agent(tmp_pa
     assert agent.act(frame).shape == (4, 10)
     with pytest.raises(CheckpointError, match="expected 'isp_so2'"):
         CheckpointAgentFactory(str(tmp_path / "ckpt"), expected_policy="isp_so2")()
+
+
+def test_evaluation_agents_sample_with_the_episode_seed(tmp_path):
+    """The runner binds each episode's seed before reset: the same episode gets the same sampling
+    noise whatever torch's global generator holds (workers see episodes in any order)."""
+    from isp.policies.base import make_policy
+    from isp.train.evaluation import CheckpointAgentFactory, LoadedAgentFactory
+
+    policy = make_policy("tiny_diffusion")
+    policy.save_pretrained(tmp_path / "ckpt")
+    frame = {"image": np.full((24, 24, 3), 90, np.uint8), "eef_pos": np.array([0.0, 0.0, 0.9]),
+             "eef_quat": np.array([1.0, 0.0, 0.0, 0.0]), "gripper_qpos": np.array([0.04, -0.04])}
+    for agent in (CheckpointAgentFactory(str(tmp_path / "ckpt"))(), LoadedAgentFactory(policy)()):
+        def first_chunk(seed, global_seed):
+            torch.manual_seed(global_seed)
+            if hasattr(agent, "bind"):  # as isp.sim.evaluate.run_episode does
+                agent.bind(None, seed)
+            agent.reset()
+            return agent.act(frame)
+
+        same = first_chunk(7, global_seed=0)
+        assert np.array_equal(first_chunk(7, global_seed=1), same)
+        assert not np.allclose(first_chunk(8, global_seed=0), same)

@@ -21,10 +21,10 @@ from typing import Any, Callable, Sequence
 import numpy as np
 import torch
 
+from isp.policies.agent import SeededAgent
 from isp.policies.base import load_policy
 from isp.serve.remote_agent import RemoteAgent
 from isp.serve.server import ServerThread, load_camera, server_from_checkpoint
-from isp.serve.session import SeededAgent
 
 
 class LocalAgent(SeededAgent):

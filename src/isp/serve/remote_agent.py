@@ -13,7 +13,7 @@ class RemoteAgent:
 
     The evaluation runner's ``bind(env, seed)`` hook gives the episode seed, with which the server
     session's sampling is seeded at ``reset()``; the episode can then be compared action for
-    action with an in-process :class:`~isp.serve.session.SeededAgent` bound to the same seed.
+    action with an in-process :class:`~isp.policies.agent.SeededAgent` bound to the same seed.
     Picklable as a factory: ``functools.partial(RemoteAgent, url)``.
     """
 

@@ -47,11 +47,11 @@ from websockets.http11 import Request, Response
 from isp.data.camera import CameraPipeline
 from isp.errors import ConfigError
 from isp.geometry.actions import GRIPPER, POSITION, ROT6D
-from isp.policies.agent import FRAME_KEYS
+from isp.policies.agent import FRAME_KEYS, SeededAgent, takes_generator
 from isp.policies.base import CONFIG_FILE, OBS_KEYS, Policy, load_policy, read_checkpoint
 from isp.serve import protocol
 from isp.serve.protocol import BAD_REQUEST, BUSY, INTERNAL, ProtocolError
-from isp.serve.session import SeededAgent, takes_generator, validate_frame
+from isp.serve.session import validate_frame
 
 DEFAULT_MAX_PAYLOAD = 8 * 2**20  # a raw 1080p RGB frame is 6.2 MB
 DEFAULT_MAX_SESSIONS = 32

@@ -1,65 +1,15 @@
-"""One robot's state on the server: a :class:`PolicyAgent` (observation history) over the shared
-model, the camera pipeline in front of it, and an optional seeded generator for its sampling."""
+"""The checks of the raw frames a robot sends the server (its state there is a
+:class:`~isp.policies.agent.SeededAgent`: observation history, optional seeded sampling)."""
 
 from __future__ import annotations
 
-import inspect
-from collections.abc import Callable
-
 import numpy as np
-import torch
 
 from isp.data.camera import CameraPipeline
-from isp.policies.agent import PolicyAgent
-from isp.policies.base import OBS_KEYS, Policy
+from isp.policies.base import OBS_KEYS
 
 FLOAT_DTYPES = (np.dtype(np.float32), np.dtype(np.float64))
 QUAT_NORM_TOLERANCE = 1e-2
-
-
-def takes_generator(policy: Policy) -> bool:
-    """Whether ``policy.predict_action`` accepts ``generator=`` (deterministic sampling)."""
-    return "generator" in inspect.signature(policy.predict_action).parameters
-
-
-class SeededAgent(PolicyAgent):
-    """A PolicyAgent whose sampling noise comes from its own ``torch.Generator``, reseeded by
-    ``reset(seed)`` (or by the episode seed given to ``bind``); without a seed it samples from
-    torch's global generator like PolicyAgent.
-
-    Two SeededAgents fed the same frames after ``reset(s)`` with the same seed return the same
-    actions, which is how the networked closed loop is compared with the in-process one.
-    """
-
-    def __init__(self, policy: Policy, device: str | torch.device = "cpu", camera: Callable[[np.ndarray], np.ndarray] | None = None):
-        super().__init__(policy, device, camera)
-        self.generator: torch.Generator | None = None
-        self.episode_seed: int | None = None
-
-    def seed(self, seed: int | None) -> None:
-        if seed is None:
-            self.generator = None
-            return
-        if not takes_generator(self.policy):
-            raise ValueError(f"policy {self.policy.name!r}: predict_action takes no generator, so sampling cannot be seeded")
-        self.generator = torch.Generator(device=self.device).manual_seed(int(seed))
-
-    def bind(self, env: object, seed: int) -> None:
-        """Evaluation-runner hook: the episode's seed, used to seed sampling at the next ``reset()``."""
-        self.episode_seed = int(seed)
-
-    def reset(self, seed: int | None = None) -> None:
-        """Clear the history; sample with ``seed``, else the bound episode seed, else unseeded."""
-        super().reset()
-        self.seed(self.episode_seed if seed is None else seed)
-
-    def act(self, frame: dict[str, np.ndarray]) -> np.ndarray:
-        if self.generator is None:
-            return super().act(frame)
-        self.observe(frame)
-        with torch.inference_mode():
-            action = self.policy.predict_action(self.observation(), generator=self.generator)
-        return action[0].float().cpu().numpy()
 
 
 def validate_frame(frame: dict[str, np.ndarray], camera: CameraPipeline, image_shape: tuple[int, int, int]) -> None:

@@ -2,7 +2,8 @@
 
 :class:`CheckpointAgentFactory` is what :func:`isp.sim.evaluate.evaluate` calls once in every
 worker process: it loads the checkpoint there (``isp.load_policy``) and wraps it in a
-:class:`~isp.policies.agent.PolicyAgent`, so no model crosses a process boundary.
+:class:`~isp.policies.agent.SeededAgent` (sampling noise seeded by each episode's seed, so a score
+does not depend on how episodes are spread over workers), so no model crosses a process boundary.
 """
 
 from __future__ import annotations
@@ -20,15 +21,15 @@ import torch
 
 from isp.data.camera import CameraPipeline
 from isp.errors import CheckpointError, ConfigError
-from isp.policies.agent import Agent, PolicyAgent
+from isp.policies.agent import Agent, PolicyAgent, SeededAgent, takes_generator
 from isp.policies.frame_rotation import FrameRotatedAgent
 from isp.policies.base import Policy, load_policy, read_checkpoint
 
 
 @dataclass(frozen=True)
 class CheckpointAgentFactory:
-    """Zero-argument, picklable: ``factory()`` -> a PolicyAgent of the checkpoint in ``checkpoint``
-    behind the camera pipeline stored with it.
+    """Zero-argument, picklable: ``factory()`` -> an :func:`episode_seeded_agent` of the checkpoint in
+    ``checkpoint`` behind the camera pipeline stored with it.
 
     ``threads`` bounds torch's intra-op threads in the worker (several workers share the cores).
     ``frame_rotation`` (9 floats, a row-major rotation g) drives the agent in the world frame rotated
@@ -45,14 +46,14 @@ class CheckpointAgentFactory:
         if self.threads is not None:
             torch.set_num_threads(self.threads)
         policy = load_policy(self.checkpoint, expected_policy=self.expected_policy, map_location=self.device)
-        agent = PolicyAgent(policy, device=self.device, camera=checkpoint_camera(self.checkpoint))
+        agent = episode_seeded_agent(policy, self.device, checkpoint_camera(self.checkpoint))
         return in_rotated_frame(agent, self.frame_rotation)
 
 
 @dataclass(frozen=True)
 class LoadedAgentFactory:
-    """``factory()`` -> a PolicyAgent around a policy already in memory (in-process evaluation only:
-    a training run evaluates its EMA weights without writing and re-reading them)."""
+    """``factory()`` -> an :func:`episode_seeded_agent` around a policy already in memory (in-process
+    evaluation only: a training run evaluates its EMA weights without writing and re-reading them)."""
 
     policy: Policy
     device: str = "cpu"
@@ -60,7 +61,16 @@ class LoadedAgentFactory:
     frame_rotation: tuple[float, ...] | None = None
 
     def __call__(self) -> Agent:
-        return in_rotated_frame(PolicyAgent(self.policy, device=self.device, camera=self.camera), self.frame_rotation)
+        return in_rotated_frame(episode_seeded_agent(self.policy, self.device, self.camera), self.frame_rotation)
+
+
+def episode_seeded_agent(policy: Policy, device: str, camera: CameraPipeline) -> PolicyAgent:
+    """A :class:`~isp.policies.agent.SeededAgent` whose sampling noise the runner seeds with each
+    episode's seed (``bind``), so an evaluation scores the same however its episodes are spread over
+    workers; a plain PolicyAgent for a policy that cannot seed its sampling."""
+    if takes_generator(policy):
+        return SeededAgent(policy, device=device, camera=camera)
+    return PolicyAgent(policy, device=device, camera=camera)
 
 
 def in_rotated_frame(agent: PolicyAgent, frame_rotation: Sequence[float] | None) -> Agent:
