@@ -12,6 +12,12 @@ cylinder bar of radius 0.009) 0.16 m in front of the drawer's centre (site
 until, about 0.145 m out, its back wall catches on the front posts (a stop; a hard pull, some 100 N,
 can wedge it there).
 
+``LongCabinetObject`` (CoffeePreparation's, MimicGen's ``LongDrawerObject``): the same cabinet
+lengthened by 0.063 m towards its front (side walls, floor and roof longer, the front posts 0.063
+further out), with a longer drawer: the bottom plate 0.08 x 0.12 x 0.008 reaching 0.06 further
+forward, low side rails (0.008 x 0.114 x 0.008) instead of walls, and the front panel and handle
+0.06 further out. Its drawer stops about 0.198 m out.
+
 ``CabinetTask``: a :class:`isp.sim.tabletop.TabletopTask` with the cabinet under the name ``cabinet``.
 The cabinet is a fixed body, so its pose is part of the model, not of the MuJoCo state: it is drawn
 from ``env.rng`` at every reset (its base at the task's ``CABINET_Z``) and exposed through
@@ -66,20 +72,28 @@ _ALONG_X = (np.cos(np.pi / 4), 0.0, np.sin(np.pi / 4), 0.0)  # cylinder axis z -
 class CabinetObject(CompositeBodyObject):
     """A fixed box housing with a drawer on a slide joint (see the module docstring)."""
 
+    HOUSING_BOXES: ClassVar[tuple] = HOUSING_BOXES
+    HOUSING_HALF: ClassVar[tuple[float, float, float]] = (0.118, 0.112, 0.065)
+    DRAWER_BOXES: ClassVar[tuple] = DRAWER_BOXES
+    DRAWER_HALF: ClassVar[tuple[float, float, float]] = (0.095, 0.17, 0.053)
+    HANDLE_POS: ClassVar[tuple[float, float, float]] = HANDLE_POS
+
     def __init__(self, name: str = "CabinetObject"):
         identity = (1.0, 0.0, 0.0, 0.0)
         red, light = textured("WoodRed", "cabinet_wood"), textured("WoodLight", "handle_wood")
-        housing = composite("housing", [(n, "box", s, p, identity, red) for n, s, p in HOUSING_BOXES], half=(0.118, 0.112, 0.065))
+        housing = composite("housing", [(n, "box", s, p, identity, red) for n, s, p in self.HOUSING_BOXES], half=self.HOUSING_HALF)
+        bar = self.HANDLE_POS
+        standoff_y = bar[1] + STANDOFF_HALF_LENGTH  # the stand-offs run from the bar back to the front panel
         handle = [
-            ("handle_left", "cylinder", (HANDLE_RADIUS, STANDOFF_HALF_LENGTH), (-STANDOFF_X, -0.13, 0.04), _ALONG_Y, light),
-            ("handle_right", "cylinder", (HANDLE_RADIUS, STANDOFF_HALF_LENGTH), (STANDOFF_X, -0.13, 0.04), _ALONG_Y, light),
-            ("handle_bar", "cylinder", (HANDLE_RADIUS, HANDLE_HALF_LENGTH), HANDLE_POS, _ALONG_X, light),
+            ("handle_left", "cylinder", (HANDLE_RADIUS, STANDOFF_HALF_LENGTH), (-STANDOFF_X, standoff_y, bar[2]), _ALONG_Y, light),
+            ("handle_right", "cylinder", (HANDLE_RADIUS, STANDOFF_HALF_LENGTH), (STANDOFF_X, standoff_y, bar[2]), _ALONG_Y, light),
+            ("handle_bar", "cylinder", (HANDLE_RADIUS, HANDLE_HALF_LENGTH), bar, _ALONG_X, light),
         ]
         drawer = composite(
             "drawer",
-            [(n, "box", s, p, identity, red) for n, s, p in DRAWER_BOXES] + handle,
-            half=(0.095, 0.17, 0.053),
-            sites=[{"name": "handle", "pos": " ".join(str(v) for v in HANDLE_POS), "size": "0.005", "rgba": "0 0 0 0"}],
+            [(n, "box", s, p, identity, red) for n, s, p in self.DRAWER_BOXES] + handle,
+            half=self.DRAWER_HALF,
+            sites=[{"name": "handle", "pos": " ".join(str(v) for v in bar), "size": "0.005", "rgba": "0 0 0 0"}],
         )
         slide = {
             "name": "slide",
@@ -128,6 +142,37 @@ class CabinetObject(CompositeBodyObject):
     @property
     def horizontal_radius(self) -> float:
         return 0.15
+
+
+# MimicGen's long drawer cabinet (drawer_long.xml): housing and drawer boxes, cabinet / drawer frames
+LONG_HOUSING_BOXES = (
+    ("left", (0.008, 0.1435, 0.064), (-0.11, -0.0315, 0.065)),
+    ("right", (0.008, 0.1435, 0.064), (0.11, -0.0315, 0.065)),
+    ("back", (0.102, 0.008, 0.064), (0.0, 0.092, 0.062)),
+    ("floor", (0.102, 0.1335, 0.014), (0.0, -0.0395, 0.004)),
+    ("roof", (0.102, 0.1335, 0.008), (0.0, -0.0215, 0.121)),
+    ("post_left", (0.012, 0.012, 0.064), (-0.102, -0.163, 0.065)),
+    ("post_right", (0.012, 0.012, 0.064), (0.102, -0.163, 0.065)),
+)
+LONG_DRAWER_BOXES = (
+    ("front", (0.088, 0.010, 0.046), (0.0, -0.155, 0.007)),
+    ("back", (0.095, 0.008, 0.028), (0.0, 0.065, 0.008)),
+    ("left", (0.008, 0.114, 0.008), (-0.072, -0.042, -0.015)),
+    ("right", (0.008, 0.114, 0.008), (0.072, -0.042, -0.015)),
+    ("bottom", (0.08, 0.12, 0.008), (0.0, -0.04, -0.03)),
+)
+LONG_HANDLE_POS = (0.0, -0.22, 0.04)
+
+
+class LongCabinetObject(CabinetObject):
+    """MimicGen's ``LongDrawerObject`` from boxes: the cabinet and drawer lengthened towards the front
+    (see the module docstring)."""
+
+    HOUSING_BOXES = LONG_HOUSING_BOXES
+    HOUSING_HALF = (0.118, 0.1435, 0.065)
+    DRAWER_BOXES = LONG_DRAWER_BOXES
+    DRAWER_HALF = (0.095, 0.23, 0.053)
+    HANDLE_POS = LONG_HANDLE_POS
 
 
 class CabinetTask(TabletopTask):
@@ -198,4 +243,4 @@ class CabinetTask(TabletopTask):
         return self.drawer_qpos > CLOSED_ABOVE
 
 
-__all__ = ["CLOSED_ABOVE", "CabinetObject", "CabinetTask"]
+__all__ = ["CLOSED_ABOVE", "CabinetObject", "CabinetTask", "LongCabinetObject"]

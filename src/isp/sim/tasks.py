@@ -236,6 +236,9 @@ TASKS: dict[str, TaskSpec] = {
         TaskSpec("hammer_cleanup_d1", "HammerCleanup_D1", 500, tier=2, module="isp.sim.tasks_hammer"),
         TaskSpec("coffee_d2", "Coffee_D2", 400, tier=2, module="isp.sim.tasks_coffee"),
         TaskSpec("mug_cleanup_d1", "MugCleanup_D1", 500, tier=2, module="isp.sim.tasks_mug"),
+        TaskSpec(
+            "coffee_preparation_d1", "CoffeePreparation_D1", 800, tier=2, module="isp.sim.tasks_coffee_preparation"
+        ),
     )
 }
 

@@ -103,17 +103,22 @@ class PodHolderObject(CompositeObject):
 
 
 class CoffeeMachineObject(CompositeBodyObject):
-    """A box coffee machine with a pod holder and a hinged lid, on one free joint."""
+    """A box coffee machine with a pod holder and a hinged lid, on one free joint.
 
-    def __init__(self, name: str = "coffee_machine"):
+    ``base_front`` (m) lengthens the base plate towards the machine's +y (its footprint for the
+    placement sampler stays MimicGen's)."""
+
+    def __init__(self, name: str = "coffee_machine", base_front: float = 0.0):
         identity = (1.0, 0.0, 0.0, 0.0)
         dark, silver = textured("Metal", "machine_body"), textured("SteelBrushed", "machine_lid")
         red = textured("WoodRed", "pod_holder")
+        base_half = (BASE_HALF[0], BASE_HALF[1] + base_front / 2, BASE_HALF[2])
+        base_pos = (BASE_POS[0], BASE_POS[1] + base_front / 2, BASE_POS[2])
         housing = composite(
             "housing",
             [
                 ("body", "box", BODY_HALF, BODY_POS, identity, dark),
-                ("base", "box", BASE_HALF, BASE_POS, identity, dark),
+                ("base", "box", base_half, base_pos, identity, dark),
                 ("connector", "box", CONNECTOR_HALF, CONNECTOR_POS, identity, silver),
             ],
             half=MACHINE_HALF,
@@ -150,6 +155,11 @@ class CoffeeMachineObject(CompositeBodyObject):
     def hinge_joint(self) -> str:
         return self.naming_prefix + "hinge"
 
+    @property
+    def base_geom(self) -> str:
+        """The base plate (where a mug stands)."""
+        return self.naming_prefix + "housing_base"
+
 
 class CoffeePodObject(CompositeObject):
     """A stepped cylinder: a rim over the top 16 mm on a narrower body (see the module docstring)."""
@@ -176,7 +186,61 @@ class CoffeePodObject(CompositeObject):
         self.append_material(material)
 
 
-class Coffee_D2(TabletopTask):
+class CoffeeMachineTask:
+    """The coffee machine and pod of a :class:`isp.sim.tabletop.TabletopTask` (mixed in before it):
+    references, the ``coffee_pod_holder_pos`` / ``coffee_machine_lid_pos`` / ``hinge_angle`` sensors
+    and MimicGen's lid and pod checks. The task's ``make_objects`` sets ``self.coffee_pod`` and
+    ``self.coffee_machine`` and names them ``coffee_pod`` / ``coffee_machine``."""
+
+    def _setup_references(self) -> None:
+        super()._setup_references()
+        model = self.sim.model
+        self.pod_body_id = self.obj_body_id["coffee_pod"]
+        self.machine_body_id = self.obj_body_id["coffee_machine"]
+        self.holder_body_id = model.body_name2id(self.coffee_machine.holder_body)
+        self.lid_body_id = model.body_name2id(self.coffee_machine.lid_body)
+        self.hinge_qpos_addr = model.get_joint_qpos_addr(self.coffee_machine.hinge_joint)
+
+    def extra_sensors(self) -> list:
+        data = self.sim.data
+
+        @sensor(modality="object")
+        def coffee_pod_holder_pos(obs_cache):
+            return np.array(data.body_xpos[self.holder_body_id])
+
+        @sensor(modality="object")
+        def coffee_machine_lid_pos(obs_cache):
+            return np.array(data.body_xpos[self.lid_body_id])
+
+        @sensor(modality="object")
+        def hinge_angle(obs_cache):
+            return np.array([self.hinge_angle])
+
+        return super().extra_sensors() + [coffee_pod_holder_pos, coffee_machine_lid_pos, hinge_angle]
+
+    @property
+    def hinge_angle(self) -> float:
+        """The lid's hinge (rad): 0 closed, 2 pi / 3 fully open."""
+        return float(self.sim.data.qpos[self.hinge_qpos_addr])
+
+    def set_hinge(self, angle: float) -> None:
+        self.sim.data.qpos[self.hinge_qpos_addr] = angle
+
+    def lid_closed(self) -> bool:
+        return self.hinge_angle < LID_CLOSED_BELOW
+
+    def pod_in_holder(self) -> bool:
+        """MimicGen's test: the pod's centre within (holder radius - pod radius) of the holder's axis,
+        its bottom above the holder's bottom and its top below the lid's bottom face."""
+        data = self.sim.data
+        pod, holder, lid = (np.array(data.body_xpos[b]) for b in (self.pod_body_id, self.holder_body_id, self.lid_body_id))
+        centred = np.linalg.norm(pod[:2] - holder[:2]) <= HOLDER_OUTER - POD_RIM_RADIUS
+        above_bottom = pod[2] - POD_HALF_HEIGHT > holder[2] - HOLDER_HALF_HEIGHT
+        below_lid = pod[2] + POD_HALF_HEIGHT < lid[2] - LID_HALF[2]
+        return bool(centred and above_bottom and below_lid)
+
+
+class Coffee_D2(CoffeeMachineTask, TabletopTask):
     """Put the pod into the machine's holder and close the lid (MimicGen's Coffee D2)."""
 
     TABLE_FULL_SIZE = (0.8, 0.8, 0.05)
@@ -195,55 +259,10 @@ class Coffee_D2(TabletopTask):
             "coffee_pod": Placement(x=(-0.2, 0.05), y=(-0.3, -0.17), rotation=(0.0, 0.0)),
         }
 
-    def _setup_references(self) -> None:
-        super()._setup_references()
-        model = self.sim.model
-        self.pod_body_id = self.obj_body_id["coffee_pod"]
-        self.machine_body_id = self.obj_body_id["coffee_machine"]
-        self.holder_body_id = model.body_name2id(self.coffee_machine.holder_body)
-        self.lid_body_id = model.body_name2id(self.coffee_machine.lid_body)
-        self.hinge_qpos_addr = model.get_joint_qpos_addr(self.coffee_machine.hinge_joint)
-
     def _reset_internal(self) -> None:
         super()._reset_internal()
-        self.sim.data.qpos[self.hinge_qpos_addr] = LID_OPEN
+        self.set_hinge(LID_OPEN)
         self.sim.forward()
-
-    def extra_sensors(self) -> list:
-        data = self.sim.data
-
-        @sensor(modality="object")
-        def coffee_pod_holder_pos(obs_cache):
-            return np.array(data.body_xpos[self.holder_body_id])
-
-        @sensor(modality="object")
-        def coffee_machine_lid_pos(obs_cache):
-            return np.array(data.body_xpos[self.lid_body_id])
-
-        @sensor(modality="object")
-        def hinge_angle(obs_cache):
-            return np.array([self.hinge_angle])
-
-        return [coffee_pod_holder_pos, coffee_machine_lid_pos, hinge_angle]
-
-    # ------------------------------------------------------------------ task
-    @property
-    def hinge_angle(self) -> float:
-        """The lid's hinge (rad): 0 closed, 2 pi / 3 fully open."""
-        return float(self.sim.data.qpos[self.hinge_qpos_addr])
-
-    def lid_closed(self) -> bool:
-        return self.hinge_angle < LID_CLOSED_BELOW
-
-    def pod_in_holder(self) -> bool:
-        """MimicGen's test: the pod's centre within (holder radius - pod radius) of the holder's axis,
-        its bottom above the holder's bottom and its top below the lid's bottom face."""
-        data = self.sim.data
-        pod, holder, lid = (np.array(data.body_xpos[b]) for b in (self.pod_body_id, self.holder_body_id, self.lid_body_id))
-        centred = np.linalg.norm(pod[:2] - holder[:2]) <= HOLDER_OUTER - POD_RIM_RADIUS
-        above_bottom = pod[2] - POD_HALF_HEIGHT > holder[2] - HOLDER_HALF_HEIGHT
-        below_lid = pod[2] + POD_HALF_HEIGHT < lid[2] - LID_HALF[2]
-        return bool(centred and above_bottom and below_lid)
 
     def _check_success(self) -> bool:
         """The pod in the holder and the lid closed."""
