@@ -30,7 +30,7 @@ Deliberate differences from MimicGen: primitive geoms instead of its meshes (Cof
 MugCleanup D1's differences apply); the mug is MugCleanup's (MimicGen's mug mesh at scale 0.8, a solid
 cylinder of radius 0.028) instead of the same mesh at scale 1.0 (a 7 cm solid cylinder would leave the
 open fingers 5 mm on each side); the mug starts on the table instead of 2 cm above it; the base plate
-is 0.07 m longer towards the front (0.042 x 0.085 x 0.005, front edge 0.22 m in front of the machine's
+is 0.08 m longer towards the front (0.042 x 0.09 x 0.005, front edge 0.2305 m in front of the machine's
 centre), so the mug can stand on it in front of the pod holder: the holder's underside is only 0.146 m
 above the table, below the top of a downward hand that holds a mug on the plate; the cabinet's
 observations are named ``cabinet_pos`` / ``cabinet_quat`` and the drawer's ``drawer_joint_pos``
@@ -47,7 +47,7 @@ from isp.sim.tabletop import Placement
 from isp.sim.tasks_coffee import POD_HALF_HEIGHT, CoffeeMachineObject, CoffeeMachineTask, CoffeePodObject
 from isp.sim.tasks_mug import UPRIGHT_WITHIN, MugObject
 
-BASE_FRONT = 0.07  # m the base plate is lengthened by, towards the machine's +y
+BASE_FRONT = 0.08  # m the base plate is lengthened by, towards the machine's +y
 POD_X, POD_Y = (-0.03, 0.03), (-0.05, 0.03)  # pod range about the drawer's bottom plate (plate frame)
 POD_LIFT = 0.001  # m above the plate when placed
 

@@ -6,6 +6,7 @@ from isp.errors import ConfigError
 from isp.sim.env import SimEnv
 from isp.sim.experts.base import WaypointExpert
 from isp.sim.experts.coffee_expert import CoffeeExpert
+from isp.sim.experts.coffee_preparation_expert import CoffeePreparationExpert
 from isp.sim.experts.hammer_expert import HammerCleanupExpert
 from isp.sim.experts.mug_expert import MugCleanupExpert
 from isp.sim.experts.tasks import (
@@ -31,6 +32,7 @@ EXPERTS: dict[str, type[WaypointExpert]] = {
     "hammer_cleanup_d1": HammerCleanupExpert,
     "coffee_d2": CoffeeExpert,
     "mug_cleanup_d1": MugCleanupExpert,
+    "coffee_preparation_d1": CoffeePreparationExpert,
 }
 
 
