@@ -1,5 +1,7 @@
 """MimicGen's Coffee D2, rebuilt asset-free on robosuite 1.5: put the pod into the coffee machine's pod
-holder and close the lid. A :class:`isp.sim.tabletop.TabletopTask` (arena, samplers, pose sensors, reward).
+holder and close the lid. A :class:`isp.sim.tabletop.TabletopTask` (arena, samplers, pose sensors, reward)
+with :class:`CoffeeMachineTask`, the machine's references, sensors and checks (shared with
+CoffeePreparation, :mod:`isp.sim.tasks_coffee_preparation`).
 
 Objects (primitive geoms only; sizes are half-lengths in metres, in the machine frame: origin at
 the centre of its bounding box 0.0865 x 0.1505 x 0.1105, the holder towards +y):

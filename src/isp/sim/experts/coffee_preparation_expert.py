@@ -10,14 +10,15 @@ pulled out along the cabinet's -y, which faces the table's centre here). The han
    carry it with the fingers along the machine's x axis (the hand is thin along the machine's y) to
    ``mug_y`` in front of the pod holder, over the base plate, lower it until it is ``release_gap``
    above the plate and let go (the hand stays in front of the holder and the lid);
-2. pinch the closed lid's sides near its front edge (fingers along the machine's x axis) and move
+2. rise above the lid first (a straight line from the mug would catch the lid's front edge), pinch
+   the closed lid's sides near its front edge (fingers along the machine's x axis) and move
    the hand along the arc about the hinge to ``lid_open_to``: the lid turns in the pinch (about the
    finger axis, parallel to the hinge); let go past vertical, and it falls back against its limit;
 3. open the drawer by its handle as in HammerCleanup (to ``open_to``: the pod's side of the drawer
    comes out from under the cabinet's roof);
 4. grasp the pod by its rim with the fingers along the cabinet's x axis (the hand then clears the
-   drawer's front panel and the roof), lift it above the open lid and put it into the holder as in
-   Coffee D2;
+   drawer's front panel and the roof; far from the robot's base the servoed grasp is precise enough),
+   lift it above the open lid and put it into the holder as in Coffee D2;
 5. sweep the lid shut and press it as in Coffee D2.
 """
 
@@ -52,6 +53,7 @@ class CoffeePreparationExpert(MugCleanupExpert, CoffeeExpert):
     lid_open_to = np.radians(112.0)  # hinge angle the pinched lid is turned to
     lid_open_enough = np.radians(100.0)
     lid_arc_steps = 8
+    lid_arc_speed = 0.8
     lid_tries = 2
     # drawer (MimicGen's long drawer stops about 0.198 m out)
     open_to = -0.185
@@ -128,7 +130,7 @@ class CoffeePreparationExpert(MugCleanupExpert, CoffeeExpert):
                 start = max(self.task.hinge_angle, 0.0)
                 offset = self.target[0] - self.lid_grip(start)
                 for angle in np.linspace(start, self.lid_open_to, self.lid_arc_steps + 1)[1:]:
-                    yield Move(self.lid_grip(angle) + offset, rot, CLOSE, speed=0.5)
+                    yield Move(self.lid_grip(angle) + offset, rot, CLOSE, speed=self.lid_arc_speed)
                 yield from self.wait_still()
             yield from self.let_go(rise=0.06)
             yield from self.wait_still()
@@ -136,7 +138,11 @@ class CoffeePreparationExpert(MugCleanupExpert, CoffeeExpert):
                 return
 
     def descend_onto_lid(self, point: np.ndarray, rot: np.ndarray) -> Iterator[Move]:
+        """Up first, then over the grip point (coming from the mug, in front of the lid and below its
+        top, a straight line would catch the lid's front edge), servo, down beside the lid's sides."""
         above = point + [0.0, 0.0, self.lid_approach]
+        if self.target[0][2] < above[2]:
+            yield from self.lift_to(above[2])
         yield Move(above, rot, OPEN)
         yield from self.servo(above, rot, OPEN)
         offset = self.target[0] - above
@@ -146,14 +152,18 @@ class CoffeePreparationExpert(MugCleanupExpert, CoffeeExpert):
 
     # -------------------------------------------------------------- pod
     def pick_pod(self) -> Iterator[Move]:
-        """From the drawer: fingers along the cabinet's x axis, grasping the rim."""
+        """From the drawer: over it at ``pod_transit_z`` (above the cabinet's roof), fingers along the
+        cabinet's x axis, grasping the rim."""
         yaw = self.grasp_yaw(self.cabinet_yaw() - np.pi / 2, 2)
 
         def locate() -> tuple[np.ndarray, float]:
             return self.pod() + [0.0, 0.0, POD_HALF_HEIGHT - self.pod_grip_below_top], yaw
 
         yield from self.lift_to(self.pod_transit_z)
-        yield from self.grasp_still(locate, self.pod_approach, self.pod_transit_z)
+        pos, _ = locate()
+        yield Move(np.array([pos[0], pos[1], self.pod_transit_z]), self.target[1], OPEN)
+        # far from the robot's base the arm hardly sways: the servoed grasp, not the slower grasp_still
+        yield from self.grasp(locate, approach=self.pod_approach)
 
     def insert_pod(self) -> Iterator[Move]:
         """Above the open lid to the holder, fingers turned along the machine's x axis, down, let go."""
