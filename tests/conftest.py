@@ -16,10 +16,3 @@ if os.environ.get("PYTEST_XDIST_WORKER"):
 def generator() -> torch.Generator:
     """A seeded torch generator; tests draw their random inputs and weights from it."""
     return torch.Generator().manual_seed(0)
-
-
-def pytest_collection_modifyitems(config, items):
-    """Slow tests first (stable order otherwise): under pytest-xdist the long ones (the closed-loop
-    sanity fits, several minutes each) then start together, instead of one of them being handed out
-    last and running alone while the other worker idles (the suite took 15.5 min that way on 2 cores)."""
-    items.sort(key=lambda item: item.get_closest_marker("slow") is None)
