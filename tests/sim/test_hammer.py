@@ -4,7 +4,7 @@ import pytest
 from isp.errors import ConfigError
 from isp.sim.env import make_env
 from isp.sim.tasks import TASKS
-from drawer import place_in_drawer
+from drawer import assert_reset_to_restores_the_cabinet_pose, place_in_drawer
 from expert_run import run_expert_in_small_steps
 
 
@@ -116,15 +116,7 @@ def test_initial_state_distribution_is_mimicgens(env):
 
 
 def test_reset_to_restores_the_cabinet_pose(env):
-    env.reset(seed=3)
-    state, task = env.get_state(), env.task_state()
-    env.reset(seed=4)
-    assert not np.allclose(env.task_state()["cabinet_pose"], task["cabinet_pose"])
-    env.reset_to(state, task)
-    np.testing.assert_array_equal(env.task_state()["cabinet_pose"], task["cabinet_pose"])
-    np.testing.assert_array_equal(env.get_state(), state)
-    with pytest.raises(ConfigError, match="exactly 'cabinet_pose'"):
-        env.reset_to(state, {"peg_pose": np.zeros(4)})
+    state, _ = assert_reset_to_restores_the_cabinet_pose(env, "exactly 'cabinet_pose'")
     with pytest.raises(ConfigError, match=r"cabinet_pose: expected a finite \(4,\)"):
         env.reset_to(state, {"cabinet_pose": np.zeros(3)})
 

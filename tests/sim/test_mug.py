@@ -3,13 +3,12 @@
 import numpy as np
 import pytest
 
-from isp.errors import ConfigError
 from isp.sim.cabinet import CabinetObject
 from isp.sim.env import make_env
 from isp.sim.experts.base import quat_wxyz_to_matrix, yaw_of
 from isp.sim.tasks import TASKS
 from isp.sim.tasks_mug import MUG_HALF_HEIGHT
-from drawer import place_in_drawer
+from drawer import assert_reset_to_restores_the_cabinet_pose, place_in_drawer
 from expert_run import assert_generated_demo_replays, run_expert_in_small_steps
 
 BOTTOM_TOP = -0.04 + 0.008  # the drawer's bottom plate's top face in the drawer frame
@@ -80,15 +79,7 @@ def test_success_needs_the_mug_upright_in_the_closed_drawer(env):
 
 
 def test_reset_to_restores_the_cabinet_pose(env):
-    env.reset(seed=3)
-    state, task = env.get_state(), env.task_state()
-    env.reset(seed=4)
-    assert not np.allclose(env.task_state()["cabinet_pose"], task["cabinet_pose"])
-    env.reset_to(state, task)
-    np.testing.assert_array_equal(env.task_state()["cabinet_pose"], task["cabinet_pose"])
-    np.testing.assert_array_equal(env.get_state(), state)
-    with pytest.raises(ConfigError, match="MugCleanup_D1 task state needs exactly 'cabinet_pose'"):
-        env.reset_to(state, {"peg_pose": np.zeros(4)})
+    assert_reset_to_restores_the_cabinet_pose(env, "MugCleanup_D1 task state needs exactly 'cabinet_pose'")
 
 
 def test_object_observations(env):
