@@ -242,3 +242,37 @@ def test_position_noise_offsets_what_the_encoder_sees_in_training_only(name, gen
     torch.testing.assert_close(seen[-1], clean, atol=0, rtol=0)
     with pytest.raises(ConfigError, match="position_noise"):
         tiny(name, position_noise=-0.01)
+
+
+@pytest.mark.parametrize("name", ["diffusion_policy", "isp_so2"])
+@pytest.mark.parametrize("mode", ["motion", "none"])
+def test_observed_position_hides_where_the_hand_is(name, mode, generator):
+    """With ``observed_position`` "motion" or "none" and chunks relative to the hand
+    (``action_frame=eef_offset``), moving the whole observed path by d moves the predicted chunk by
+    exactly d: the encoder cannot see where the hand is. With "absolute" it can (the check can fail)."""
+    shift = torch.tensor([0.05, -0.03, 0.02], dtype=torch.float64)
+    obs = make_obs(2, 2, generator, dtype=torch.float64)
+    moved = {**obs, "eef_pos": obs["eef_pos"] + shift}
+    gaps = {}
+    for observed in (mode, "absolute"):
+        policy = tiny(name, observed_position=observed, action_frame="eef_offset", n_obs_steps=2).double().eval()
+        action, action_moved = predict(policy, obs), predict(policy, moved)
+        moved_back = torch.cat([action_moved[..., :3] - shift, action_moved[..., 3:]], -1)
+        gaps[observed] = float((moved_back - action).abs().max())
+    assert gaps[mode] < 1e-9, gaps
+    assert gaps["absolute"] > 1e-4, gaps
+
+
+def test_observed_motion_is_relative_to_the_last_step(generator, monkeypatch):
+    policy = tiny("diffusion_policy", observed_position="motion", n_obs_steps=2)
+    seen = []
+    encode = policy.encode_obs
+    monkeypatch.setattr(policy, "encode_obs", lambda obs: seen.append(obs["eef_pos"].clone()) or encode(obs))
+    batch = batch_for(policy, 4, generator)
+    clean = policy.normalize_obs(batch["obs"])["eef_pos"]
+    policy.compute_loss(batch)
+    torch.testing.assert_close(seen[-1], clean - clean[:, -1:], atol=1e-6, rtol=0)
+    with pytest.raises(ConfigError, match="observed_position"):
+        tiny("diffusion_policy", observed_position="relative")
+    with pytest.raises(ConfigError, match="position_noise"):
+        tiny("diffusion_policy", observed_position="none", position_noise=0.01)

@@ -58,6 +58,7 @@ def lift_demos(tmp_path_factory):
 
 
 @pytest.mark.slow
+@pytest.mark.heavy
 @pytest.mark.parametrize("case", sorted(CASES))
 def test_policy_fit_to_five_demos_replays_them(case, lift_demos, tmp_path):
     policy, preset, steps = CASES[case]

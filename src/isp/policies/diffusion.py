@@ -64,6 +64,8 @@ SAMPLERS = ("ddim", "ddpm")
 ACTION_FRAMES = ("world", "eef_offset", "gripper")
 BETA_SCHEDULES = ("squaredcos_cap_v2", "linear", "scaled_linear")
 PREDICTION_TYPES = ("epsilon", "sample")
+#: what the observation encoder sees of the hand's positions (``DiffusionConfig.observed_position``)
+OBSERVED_POSITIONS = ("absolute", "motion", "none")
 
 
 @dataclasses.dataclass
@@ -91,6 +93,14 @@ class DiffusionConfig(PolicyConfig):
             absolute position, so the policy must find the object in the image instead of recalling
             a demo's path from where the hand is. Isotropic, so the training distribution stays
             invariant under every rotation.
+        observed_position: what the observation encoder sees of the eef positions: "absolute" (the
+            normalised world positions), "motion" (each step's position minus the last step's:
+            the recent motion, not where the hand is) or "none" (zeros). The action frame always
+            keeps the true pose. With a fixed start pose the absolute position, a few steps into a
+            demo, tells where the demo is heading (in the lift demos it predicts the cube to 2.5 mm
+            after 10 steps), a shortcut that lets a policy ignore the image; without it the
+            policy can only learn where the object is from the image. Both alternatives are
+            invariant to translations and equivariant to rotations, like the positions.
     """
 
     num_train_timesteps: int = 100
@@ -106,6 +116,7 @@ class DiffusionConfig(PolicyConfig):
     action_frame: str = "world"
     noise_draws: int = 1
     position_noise: float = 0.0
+    observed_position: str = "absolute"
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -117,6 +128,11 @@ class DiffusionConfig(PolicyConfig):
             raise ConfigError(f"sampler {self.sampler!r}: expected one of {', '.join(SAMPLERS)}")
         if self.beta_schedule not in BETA_SCHEDULES:
             raise ConfigError(f"beta_schedule {self.beta_schedule!r}: expected one of {', '.join(BETA_SCHEDULES)}")
+        if self.observed_position not in OBSERVED_POSITIONS:
+            raise ConfigError(f"observed_position {self.observed_position!r}: expected one of {', '.join(OBSERVED_POSITIONS)}")
+        if self.position_noise > 0.0 and self.observed_position != "absolute":
+            raise ConfigError("position_noise blurs absolute positions; it needs observed_position='absolute', "
+                              f"got {self.observed_position!r}")
         if not self.position_noise >= 0.0:
             raise ConfigError(f"position_noise must be >= 0 (metres), got {self.position_noise}")
         if self.noise_draws < 1:
@@ -278,18 +294,24 @@ class DiffusionPolicyBase(Policy):
         still checked, cropped and scaled), noisy_action (B, horizon, 10), timestep (B,) int
         -> predicted noise (B, horizon, 10)."""
         self._check_action(noisy_action, "noisy_action")
-        cond = self.encode_obs(self.check_obs(obs))
+        cond = self.encode_obs(self.encoder_view(self.check_obs(obs)))
         return self.denoise_with_cond(cond, noisy_action, timestep)
 
-    def perturb_positions(self, obs: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-        """Normalised obs with ``eef_pos`` (B, T, 3) + e, e ~ N(0, (position_noise / scale)^2 I) per sample,
-        in training mode; ``obs`` itself otherwise."""
-        sigma = self.config.position_noise
-        if not (self.training and sigma > 0.0):
-            return obs
+    def encoder_view(self, obs: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """Normalised obs -> the obs ``encode_obs`` sees: ``eef_pos`` (B, T, 3) as ``observed_position``
+        says (p, p - p[:, -1:] or 0), in training mode plus e ~ N(0, (position_noise / scale)^2 I),
+        one e per sample."""
         pos = obs["eef_pos"]
-        offset = torch.randn(pos.shape[0], 1, 3, device=pos.device, dtype=pos.dtype) * (sigma / self.normalizer_scale)
-        return {**obs, "eef_pos": pos + offset}
+        mode, sigma = self.config.observed_position, self.config.position_noise
+        if mode == "motion":
+            pos = pos - pos[:, -1:]
+        elif mode == "none":
+            pos = torch.zeros_like(pos)
+        elif self.training and sigma > 0.0:
+            pos = pos + torch.randn(pos.shape[0], 1, 3, device=pos.device, dtype=pos.dtype) * (sigma / self.normalizer_scale)
+        else:
+            return obs
+        return {**obs, "eef_pos": pos}
 
     def repeat_cond(self, cond: Any, k: int) -> Any:
         """The condition of each of the B samples repeated ``k`` times in place: B -> B k, sample-major
@@ -302,7 +324,7 @@ class DiffusionPolicyBase(Policy):
         obs = self.normalize_obs(batch["obs"])
         action = self._check_action(batch["action"], "batch['action']")
         action = self.action_to_model(obs, self.normalize_action(action.to(self.sqrt_abar.dtype)))
-        cond = self.encode_obs(self.perturb_positions(obs))
+        cond = self.encode_obs(self.encoder_view(obs))
         k = self.config.noise_draws
         if k > 1:
             action, cond = action.repeat_interleave(k, 0), self.repeat_cond(cond, k)
@@ -322,7 +344,7 @@ class DiffusionPolicyBase(Policy):
 
         ``noise`` (n + 1, B, horizon, 10), n = the sampler's steps, replaces the drawn noise: ``noise[0]``
         starts the chain, ``noise[i + 1]`` is step i's (unused by DDIM)."""
-        cond = self.encode_obs(obs)
+        cond = self.encode_obs(self.encoder_view(obs))
         B = obs["eef_pos"].shape[0]
         dtype, device = self.sqrt_abar.dtype, self.sqrt_abar.device
         timesteps, coeffs = self.sampling_tables(device, dtype)
