@@ -239,6 +239,7 @@ TASKS: dict[str, TaskSpec] = {
         TaskSpec(
             "coffee_preparation_d1", "CoffeePreparation_D1", 800, tier=2, module="isp.sim.tasks_coffee_preparation"
         ),
+        TaskSpec("kitchen_d1", "Kitchen_D1", 800, tier=2, module="isp.sim.tasks_kitchen"),
     )
 }
 

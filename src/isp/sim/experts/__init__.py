@@ -8,6 +8,7 @@ from isp.sim.experts.base import WaypointExpert
 from isp.sim.experts.coffee_expert import CoffeeExpert
 from isp.sim.experts.coffee_preparation_expert import CoffeePreparationExpert
 from isp.sim.experts.hammer_expert import HammerCleanupExpert
+from isp.sim.experts.kitchen_expert import KitchenExpert
 from isp.sim.experts.mug_expert import MugCleanupExpert
 from isp.sim.experts.tasks import (
     LiftExpert,
@@ -33,6 +34,7 @@ EXPERTS: dict[str, type[WaypointExpert]] = {
     "coffee_d2": CoffeeExpert,
     "mug_cleanup_d1": MugCleanupExpert,
     "coffee_preparation_d1": CoffeePreparationExpert,
+    "kitchen_d1": KitchenExpert,
 }
 
 

@@ -32,6 +32,8 @@ class CoffeeExpert(PrimitiveExpert):
     grip_below_top = 0.015  # m from the pod's top down to the grip site (the fingertips 1 cm lower)
     carry_z = 1.09  # grip-site height while carrying the pod (the machine's top is at about 1.02)
     hover = 0.04  # m above the release pose before the last descent
+    pod_carry_z = carry_z  # grip-site height of :meth:`insert_pod` (CoffeePreparation's is higher)
+    pod_hover = hover  # and its hover over the release pose
     entry_depth = 0.012  # m of the pod's bottom inside the holder when it is released
     above_lid = 0.26  # machine-frame height of the hand while moving round the open lid
     sweep_z = 0.16  # machine-frame grip-site height of the sweep (the lid's hinge is at 0.106)
@@ -81,13 +83,15 @@ class CoffeeExpert(PrimitiveExpert):
         yield from self.grasp_still(locate, self.approach, self.carry_z)
 
     def insert_pod(self) -> Iterator[Move]:
-        """Carry the pod over the holder, turning the hand to :meth:`hand_yaw`, lower it and let it go."""
+        """Carry the pod over the holder at ``pod_carry_z``, turning the hand to :meth:`hand_yaw` (the
+        fingers along the machine's x axis), lower it to ``pod_hover`` above the release pose, then to
+        the pose, and let it go (shared by Coffee D2 and CoffeePreparation D1)."""
         goal = self.holder()
         goal[2] += HOLDER_HALF_HEIGHT - self.entry_depth + POD_HALF_HEIGHT
         body = self.task.coffee_pod.root_body
         hand = gripper_yaw(self.target[1])
         goal_yaw = yaw_of(self.body_pose(body)[1]) + wrap(self.hand_yaw() - hand)
-        yield from self.place(body, goal, goal_yaw, 1, hover=self.hover, carry_z=self.carry_z)
+        yield from self.place(body, goal, goal_yaw, 1, hover=self.pod_hover, carry_z=self.pod_carry_z)
         yield from self.wait_still()
 
     def pod_inside(self) -> bool:

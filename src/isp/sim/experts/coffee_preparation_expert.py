@@ -28,10 +28,10 @@ from collections.abc import Generator, Iterator
 
 import numpy as np
 
-from isp.sim.experts.base import CLOSE, OPEN, Move, down, gripper_yaw, wrap, yaw_of
+from isp.sim.experts.base import CLOSE, OPEN, Move, down, wrap, yaw_of
 from isp.sim.experts.coffee_expert import CoffeeExpert
 from isp.sim.experts.mug_expert import MugCleanupExpert
-from isp.sim.tasks_coffee import BASE_HALF, BASE_POS, HOLDER_HALF_HEIGHT, LID_HALF, LID_POS, POD_HALF_HEIGHT
+from isp.sim.tasks_coffee import BASE_HALF, BASE_POS, LID_HALF, LID_POS, POD_HALF_HEIGHT
 from isp.sim.tasks_mug import MUG_HALF_HEIGHT
 
 PLATE_TOP = BASE_POS[2] + BASE_HALF[2]  # machine frame
@@ -63,7 +63,7 @@ class CoffeePreparationExpert(MugCleanupExpert, CoffeeExpert):
     pod_approach = 0.05
     pod_transit_z = 1.0
     pod_carry_z = 1.14  # grip-site height carrying the pod: its bottom clears the open lid (top about 1.10)
-    pod_hover = 0.04
+    pod_hover = 0.04  # (the insertion itself is Coffee D2's :meth:`CoffeeExpert.insert_pod`)
     pod_tries = 2
 
     # -------------------------------------------------------------- scene
@@ -164,16 +164,6 @@ class CoffeePreparationExpert(MugCleanupExpert, CoffeeExpert):
         yield Move(np.array([pos[0], pos[1], self.pod_transit_z]), self.target[1], OPEN)
         # far from the robot's base the arm hardly sways: the servoed grasp, not the slower grasp_still
         yield from self.grasp(locate, approach=self.pod_approach)
-
-    def insert_pod(self) -> Iterator[Move]:
-        """Above the open lid to the holder, fingers turned along the machine's x axis, down, let go."""
-        goal = self.holder()
-        goal[2] += HOLDER_HALF_HEIGHT - self.entry_depth + POD_HALF_HEIGHT
-        body = self.task.coffee_pod.root_body
-        hand = gripper_yaw(self.target[1])
-        goal_yaw = yaw_of(self.body_pose(body)[1]) + wrap(self.fingers_along_machine_x() - hand)
-        yield from self.place(body, goal, goal_yaw, 1, hover=self.pod_hover, carry_z=self.pod_carry_z)
-        yield from self.wait_still()
 
     # -------------------------------------------------------------- plan
     def plan(self) -> Iterator[Move]:
