@@ -76,7 +76,9 @@ def main() -> None:
         report(f"{args.policy} preset {args.preset} {' '.join(args.set)}, initialisation seed {seed}", policy, images)
     for checkpoint in args.checkpoint:
         policy = load_policy(checkpoint).eval()
-        images = policy.normalize_obs(batch["obs"])["image"].flatten(0, 1)
+        steps = policy.config.n_obs_steps  # the checkpoint's history may be shorter than the preset's
+        obs = {key: value[:, -steps:] for key, value in batch["obs"].items()}
+        images = policy.normalize_obs(obs)["image"].flatten(0, 1)
         report(f"checkpoint {checkpoint}", policy, images)
 
 
