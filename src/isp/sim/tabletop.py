@@ -56,10 +56,11 @@ def textured(texture: str, name: str) -> CustomMaterial:
 Geom = tuple[str, str, tuple, tuple, tuple, CustomMaterial]
 
 
-def composite(name: str, geoms: list[Geom], half: tuple, sites: list[dict] | None = None, density: float = 100.0) -> CompositeObject:
-    """A jointless CompositeObject of (name, type, size, position, quat (wxyz), material) geoms,
-    positions about its centre, ``half`` its bounding box's half size."""
-    obj = CompositeObject(
+def composite_kwargs(name: str, geoms: list[Geom], half: tuple, **extra) -> dict:
+    """``CompositeObject`` keyword arguments for (name, type, size, position, quat (wxyz), material)
+    geoms, positions about its centre, ``half`` its bounding box's half size; ``extra`` (density,
+    joints, sites, ...) passed on. Add the materials afterwards with :func:`add_materials`."""
+    return dict(
         name=name,
         total_size=half,
         geom_types=[g[1] for g in geoms],
@@ -68,13 +69,22 @@ def composite(name: str, geoms: list[Geom], half: tuple, sites: list[dict] | Non
         geom_quats=[g[4] for g in geoms],
         geom_names=[g[0] for g in geoms],
         geom_materials=[g[5].mat_attrib["name"] for g in geoms],
-        density=density,
         locations_relative_to_center=True,
-        joints=None,
-        sites=sites,
+        **extra,
     )
+
+
+def add_materials(obj: CompositeObject, geoms: list[Geom]) -> None:
+    """Append each distinct material of ``geoms`` to ``obj`` once."""
     for material in {g[5].mat_attrib["name"]: g[5] for g in geoms}.values():
         obj.append_material(material)
+
+
+def composite(name: str, geoms: list[Geom], half: tuple, sites: list[dict] | None = None, density: float = 100.0) -> CompositeObject:
+    """A jointless CompositeObject of (name, type, size, position, quat (wxyz), material) geoms,
+    positions about its centre, ``half`` its bounding box's half size."""
+    obj = CompositeObject(**composite_kwargs(name, geoms, half, density=density, joints=None, sites=sites))
+    add_materials(obj, geoms)
     return obj
 
 

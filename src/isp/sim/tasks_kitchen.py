@@ -65,7 +65,7 @@ from robosuite.utils.mjcf_utils import CustomMaterial, find_elements, new_elemen
 from robosuite.utils.observables import sensor
 
 from isp.errors import ConfigError
-from isp.sim.tabletop import Placement, TabletopTask, set_yaw_pose, textured, yaw_pose
+from isp.sim.tabletop import Placement, TabletopTask, add_materials, composite_kwargs, set_yaw_pose, textured, yaw_pose
 
 IDENTITY = (1.0, 0.0, 0.0, 0.0)
 _ALONG_Y = (float(np.cos(np.pi / 4)), float(np.sin(np.pi / 4)), 0.0, 0.0)  # cylinder axis z -> y
@@ -113,24 +113,9 @@ class Part(CompositeObject):
     def __init__(self, name: str, geoms: list, half: tuple, radius: float, bottom: float, top: float,
                  joints="default", sites=None, density: float = 1000.0, frictions=None, obj_types="all"):
         self._radius, self._bottom_z, self._top_z = radius, bottom, top
-        super().__init__(
-            name=name,
-            total_size=half,
-            geom_types=[g[1] for g in geoms],
-            geom_sizes=[g[2] for g in geoms],
-            geom_locations=[g[3] for g in geoms],
-            geom_quats=[g[4] for g in geoms],
-            geom_names=[g[0] for g in geoms],
-            geom_materials=[g[5].mat_attrib["name"] for g in geoms],
-            geom_frictions=frictions,
-            density=density,
-            locations_relative_to_center=True,
-            joints=joints,
-            sites=sites,
-            obj_types=obj_types,
-        )
-        for material in {g[5].mat_attrib["name"]: g[5] for g in geoms}.values():
-            self.append_material(material)
+        super().__init__(**composite_kwargs(name, geoms, half, geom_frictions=frictions, density=density,
+                                            joints=joints, sites=sites, obj_types=obj_types))
+        add_materials(self, geoms)
 
     @property
     def bottom_offset(self) -> np.ndarray:
