@@ -26,6 +26,7 @@ from isp.policies.frame_rotation import (
     parse_frame_rotation,
     rotate_actions,
     rotate_frame,
+    rotation_file_name,
 )
 from isp.sim.evaluate import run_episode
 from isp.sim.env import make_env
@@ -154,3 +155,12 @@ def test_isp_closed_loop_is_invariant_to_frame_rotations_in_its_group(name, insi
           f"{off_group:.2e} for {outside} (outside H)")
     assert in_group < 1e-4
     assert off_group > 1e-3
+
+
+def test_rotation_file_names_tell_rotations_apart_and_ignore_spelling():
+    """``isp eval`` and ``isp study`` name their rotated evaluations by these: two rotations never share one."""
+    specs = ("z:45", "z:-45", "z:4.5", "x:90,y:90", "y:90,x:90", "quat:0,0,1,1", "i60:7")
+    names = [rotation_file_name(text) for text in specs]
+    assert len(set(names)) == len(specs)
+    assert rotation_file_name(" Z: 45 ") == rotation_file_name("z:45") == "z=45"
+    assert all("/" not in name and ":" not in name and " " not in name for name in names)

@@ -9,7 +9,7 @@ import pytest
 
 from isp.errors import ConfigError
 from isp.train.metrics import read_metrics
-from isp.train.study import CELL_DONE, StudySpec, cell_overrides, cells, run_study
+from isp.train.study import CELL_DONE, StudySpec, cell_overrides, cells, frame_rotation_path, run_study
 from isp.train.study_report import format_table, summarize
 
 # two methods x two demo counts, one seed; a few steps and one short evaluation episode per cell
@@ -89,6 +89,108 @@ def test_table_reports_mean_and_spread_over_seeds():
     table = format_table(list(rows.values()))
     assert "| a | 70 ± 20 (3) | 70.0 | 1.0 min |" in table
     assert "| b | 20 ± 0 (1) | 20.0 | 2.0 min |" in table
+
+
+def test_table_has_a_column_per_frame_rotation():
+    results = [{"method": "a", "task": "lift", "demos": 10, "best_success": s, "wall_s": 60.0,
+                "frame_rotation_success": {"z:45": r, "x:90,y:90": 0.1}} for s, r in ((0.5, 0.4), (0.9, 0.6), (0.7, None))]
+    rows = summarize(results)
+    assert rows[0]["rotations"]["z:45"] == {"seeds": 2, "mean": pytest.approx(0.5), "spread": pytest.approx(0.1414, abs=1e-4)}
+    table = format_table(rows)
+    assert "| method | lift 10 demos | lift 10 demos, frame z:45 | lift 10 demos, frame x:90,y:90 | mean over unrotated columns |" in table
+    assert "| a | 70 ± 20 (3) | 50 ± 14 (2) | 10 ± 0 (3) | 70.0 | 1.0 min |" in table
+
+
+def test_frame_rotations_are_checked_when_the_spec_is_built():
+    grid = {"methods": ("isp_so2",), "tasks": ("lift",), "demos": (2,), "steps": 1}
+    for bad, why in [("w:10", "unknown axis"), ("z45", "missing ':'"), ("i60:60", "0-59"), ("z:nan", "finite"),
+                     ("z:inf", "finite")]:
+        with pytest.raises(ConfigError, match=f"frame rotation '{bad}': .*{why}"):
+            StudySpec(**grid, frame_rotations=("z:45", bad))
+    with pytest.raises(ConfigError, match="'Z: 45' is given twice"):
+        StudySpec(**grid, frame_rotations=("z:45", "Z: 45"))
+    with pytest.raises(ConfigError, match="expected a list of rotation specs"):
+        StudySpec.from_dict({**grid, "frame_rotations": "z:45"})
+    with pytest.raises(ConfigError, match="train.top_k=0"):
+        StudySpec(**grid, frame_rotations=("z:45",), overrides={"train.top_k": "0"})
+    spec = StudySpec.from_dict({**grid, "frame_rotations": ["z:45", "x:90,y:90"]})
+    assert spec.frame_rotations == ("z:45", "x:90,y:90")
+    assert spec.differences(StudySpec(**grid)) == []  # the rotations may change between sessions
+    names = [frame_rotation_path(Path("cell"), text).name for text in ("z:45", "Z: 45", "z:-45", "x:90,y:90", "quat:0,0,1,1")]
+    assert names == ["z=45.json", "z=45.json", "z=-45.json", "x=90,y=90.json", "quat=0,0,1,1.json"]
+
+
+def test_suggested_frame_rotations_are_in_the_groups_they_claim():
+    """The help's set: in isp_so2's group (C8) and not isp_so3's (I60), in neither, in I60 and not C8."""
+    import numpy as np
+
+    from isp.policies.base import make_policy
+    from isp.policies.frame_rotation import parse_frame_rotation
+    from isp.train.cli_study import SUGGESTED_FRAME_ROTATIONS
+
+    groups = {name: make_policy(name, "tiny").symmetry_group().numpy() for name in ("isp_so2", "isp_so3")}
+    assert [len(groups["isp_so2"]), len(groups["isp_so3"])] == [8, 60]
+
+    def member(text: str, name: str) -> bool:
+        distance = np.abs(groups[name] - parse_frame_rotation(text)).reshape(len(groups[name]), -1).max(1).min()
+        assert distance < 1e-12 or distance > 0.1
+        return bool(distance < 1e-12)
+
+    assert [(member(t, "isp_so2"), member(t, "isp_so3")) for t in SUGGESTED_FRAME_ROTATIONS] == [
+        (True, False), (False, False), (False, True)]
+
+
+# one cell, evaluated in two rotated frames on the same two episodes as its training evaluations
+ROTATED_SPEC = StudySpec(
+    methods=("isp_so2",), tasks=("lift",), demos=(2,), seeds=(0,), preset="tiny", steps=2, eval_every=1, episodes=2,
+    eval_horizon=8, workers=1, frame_rotations=("z:45", "x:90,y:90"),
+    overrides={"train.batch_size": "8", "train.num_workers": "0", "train.action_error_every": "0",
+               "train.eval_videos": "0", "data.rotation_augmentation": "false"},
+)
+
+
+@pytest.mark.slow
+def test_study_evaluates_the_best_checkpoint_in_rotated_frames_and_resumes_them(tmp_path):
+    out = tmp_path / "study"
+    run_dir = out / "cells" / "lift-2d-isp_so2-tiny-s0"
+    messages: list[str] = []
+
+    def rotated() -> list[str]:
+        found = [m.rsplit(" ", 1)[1] for m in messages if "in the frame rotated by" in m]
+        messages.clear()
+        return found
+
+    [record] = run_study(ROTATED_SPEC, out, echo=messages.append)
+    assert rotated() == ["z:45", "x:90,y:90"]
+    successes = record["frame_rotation_success"]
+    assert list(successes) == ["z:45", "x:90,y:90"] and all(0.0 <= v <= 1.0 for v in successes.values())
+    checkpoint = run_dir / "checkpoints" / record["best_checkpoint"]
+    assert record["best_checkpoint"].startswith("best-")
+    assert json.loads((checkpoint / "config.json").read_text())["metadata"]["step"] == record["best_step"]
+    for text, success in successes.items():
+        stored = json.loads(frame_rotation_path(run_dir, text).read_text())
+        assert (stored["frame_rotation_spec"], stored["eval/success_rate"], stored["checkpoint"]) == (text, success, str(checkpoint))
+        assert [e["seed"] for e in stored["per_episode"]] == [100_000, 100_001]  # the training evaluations' episodes
+        assert all(e["steps"] <= 8 for e in stored["per_episode"])
+    assert json.loads((out / "results.jsonl").read_text())["frame_rotation_success"] == successes
+    table = (out / "results.md").read_text()
+    assert "| lift 2 demos | lift 2 demos, frame z:45 | lift 2 demos, frame x:90,y:90 |" in table
+    assert f"| {100 * successes['z:45']:.0f} ± 0 (1) | {100 * successes['x:90,y:90']:.0f} ± 0 (1) |" in table
+
+    # an interrupted evaluation (its file missing) is the only one a re-run does
+    kept = frame_rotation_path(run_dir, "x:90,y:90")
+    before = kept.stat().st_mtime_ns
+    frame_rotation_path(run_dir, "z:45").unlink()
+    [again] = run_study(ROTATED_SPEC, out, echo=messages.append)
+    assert rotated() == ["z:45"] and again["frame_rotation_success"] == successes and kept.stat().st_mtime_ns == before
+
+    # another set of rotations in a later session: only the new one is evaluated, the dropped one leaves the table
+    changed = StudySpec(**{**ROTATED_SPEC.to_dict(), "frame_rotations": ("x:90,y:90", "z:30")})
+    [last] = run_study(changed, out, echo=messages.append)
+    assert rotated() == ["z:30"] and list(last["frame_rotation_success"]) == ["x:90,y:90", "z:30"]
+    table = (out / "results.md").read_text()
+    assert "frame z:30" in table and "frame z:45" not in table
+    assert json.loads((out / "study.json").read_text())["frame_rotations"] == ["x:90,y:90", "z:30"]
 
 
 PAPER_SPEC = Path(__file__).resolve().parents[2] / "configs" / "paper_protocol.json"

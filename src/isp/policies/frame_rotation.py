@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from urllib.parse import quote
 
 import numpy as np
 import torch
@@ -125,3 +126,14 @@ class FrameRotatedAgent:
     def act(self, frame: dict[str, np.ndarray]) -> np.ndarray:
         chunk = np.asarray(self.agent.act(rotate_frame(frame, self.g, self.center)), dtype=np.float64)
         return rotate_actions(np.atleast_2d(chunk), self.g.T, self.center)
+
+
+def canonical_rotation(text: str) -> str:
+    """A rotation spec without spaces, in lower case: the form two spellings of one spec share."""
+    return "".join(text.split()).lower()
+
+
+def rotation_file_name(text: str) -> str:
+    """A file-name form of a rotation spec, one per canonical spec: ``:`` as ``=``, any other
+    character unsafe in a file name percent-encoded (``z:-45`` -> ``z=-45``, ``x:90,y:90`` -> ``x=90,y=90``)."""
+    return quote(canonical_rotation(text), safe=",.+-").replace("%3A", "=")

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import re
 from pathlib import Path
 
 from isp.errors import CheckpointError, ConfigError
@@ -77,7 +76,7 @@ def resolve_task(metadata: dict, task: str | None) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from isp.policies.frame_rotation import parse_frame_rotation
+    from isp.policies.frame_rotation import parse_frame_rotation, rotation_file_name
     from isp.train.evaluation import evaluate_checkpoint, write_results
 
     for name in ("episodes", "workers"):
@@ -91,7 +90,7 @@ def run(args: argparse.Namespace) -> int:
     metadata = payload.get("metadata", {})
     task = resolve_task(metadata, args.task)
     env_kwargs = dict(metadata.get("eval_env") or {}) if task == metadata.get("task") else {}
-    suffix = "" if args.frame_rotation is None else "-frame-" + re.sub(r"[^0-9a-z.]+", "_", args.frame_rotation.lower()).strip("_")
+    suffix = "" if args.frame_rotation is None else "-frame-" + rotation_file_name(args.frame_rotation)
     if args.out is not None:
         out = Path(args.out)
     elif checkpoint.parent.name == "checkpoints":

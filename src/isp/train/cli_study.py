@@ -3,14 +3,20 @@
     isp study --out runs/study --methods diffusion_policy isp_so2 isp_so3 --tasks lift stack_d1 \\
         --demos 20 50 --seeds 0 1 2 --steps 2000 [--preset small] [train.lr=1e-3 ...]
     isp study --out runs/paper --spec configs/paper_protocol.json     # a grid from a file
+    isp study --out runs/study ... --frame-rotations z:45 z:30 x:90,y:90   # + rotated-frame columns
 
-Re-run the same command to continue a stopped study: finished cells are skipped.
+Re-run the same command to continue a stopped study: finished cells are skipped (and only their
+missing frame-rotation evaluations are run).
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+
+#: the frame rotations the help suggests: in C8 (isp_so2's group) but not I60, in neither, in I60
+#: (isp_so3's group) but not C8
+SUGGESTED_FRAME_ROTATIONS = ("z:45", "z:30", "x:90,y:90")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -32,6 +38,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--eval-horizon", type=int, default=None, help="steps per evaluation episode (default: the task's)")
     parser.add_argument("--workers", type=int, default=2, help="simulator workers for demos and evaluation (default 2)")
     parser.add_argument("--device", default="cpu", help="torch device (default cpu)")
+    parser.add_argument(
+        "--frame-rotations", nargs="+", default=None, metavar="SPEC",
+        help="also evaluate every finished cell's best checkpoint on the same episodes with the robot's world frame "
+             "rotated by each SPEC, as isp eval --frame-rotation takes it ('z:90', 'x:30,z:45', 'quat:x,y,z,w', "
+             "'i60:K'); one table column each; put KEY=VALUE overrides before this option. The rotations may "
+             "change between sessions of a study (the missing ones are evaluated; with --spec they replace the "
+             "file's). A sensible set: " + " ".join(SUGGESTED_FRAME_ROTATIONS) + " = in C8 (isp_so2's group) "
+             "but not I60, in neither group, in I60 (isp_so3's group: 120 deg about the (1,1,-1) diagonal, "
+             "which tips world z onto -y) but not C8",
+    )
     parser.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="config overrides for every cell")
 
 
@@ -49,6 +65,8 @@ def run(args: argparse.Namespace) -> int:
         payload = read_json(args.spec, ConfigError)
         payload["overrides"] = {**payload.get("overrides", {}), **parse_overrides(args.overrides)}
         payload.update(workers=args.workers, device=args.device)
+        if args.frame_rotations is not None:
+            payload["frame_rotations"] = args.frame_rotations
         run_study(StudySpec.from_dict(payload), args.out)
         return 0
     if not (args.methods and args.tasks and args.demos):
@@ -58,6 +76,7 @@ def run(args: argparse.Namespace) -> int:
         preset=args.preset, image_size=args.image_size, steps=args.steps, minutes=args.minutes,
         eval_every=args.eval_every, episodes=args.episodes, eval_horizon=args.eval_horizon,
         workers=args.workers, device=args.device, overrides=parse_overrides(args.overrides),
+        frame_rotations=tuple(args.frame_rotations or ()),
     )
     run_study(spec, args.out)
     return 0

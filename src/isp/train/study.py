@@ -2,9 +2,10 @@
 
 ```
 OUT/
-  study.json                 the StudySpec (a re-run must match it, except workers and device)
+  study.json                 the StudySpec (a re-run must match it, except workers, device, frame_rotations)
   data/<task>_<S>px.hdf5     scripted-expert demos per task, max(demos) of them (cells use the first N)
   cells/<cell>/              an ``isp train`` run directory per cell (+ study_cell.json once it is done)
+  cells/<cell>/frame_rotations/<spec>.json   its best checkpoint evaluated in each rotated frame
   results.jsonl, results.md  one record per finished cell; the table of max-over-training success
   success_vs_demos.png, success_vs_time.png
 ```
@@ -15,12 +16,19 @@ same ``episodes`` fixed seeds (``train.eval_seed``, 100000 by default, and on). 
 success over those evaluations, as in the paper. Stopping the study at any moment is safe: a
 re-run skips finished cells, resumes a cell from its last checkpoint (a wall-time cell with what is
 left of its budget) and restarts a cell that was stopped before its first checkpoint.
+
+With ``frame_rotations``, a finished cell's best checkpoint (the one saved at its max-over-training
+evaluation) is evaluated again on the same episode seeds, once per rotation of the robot's world
+frame (``isp eval --frame-rotation SPEC``). Each result is its own file, written atomically as it
+completes, so a re-run evaluates only the rotations whose file is missing; the rotations may change
+between sessions (the missing ones of finished cells are then evaluated).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import shutil
 import time
 from dataclasses import dataclass, field
@@ -28,16 +36,18 @@ from pathlib import Path
 from typing import Any, Callable
 
 from isp.atomic import atomic_write_text, read_json
-from isp.errors import ConfigError
+from isp.errors import CheckpointError, ConfigError
 from isp.train.metrics import read_metrics
 
 SPEC_FILE = "study.json"
 CELL_DONE = "study_cell.json"
 RESULTS = "results.jsonl"
+#: the folder of a cell's rotated-frame evaluations
+FRAME_ROTATIONS = "frame_rotations"
 #: the preset name that stands for a policy's defaults (the paper's sizes)
 PAPER = "paper"
 #: keys of the spec that may change between sessions of one study
-RUNTIME_FIELDS = ("workers", "device")
+RUNTIME_FIELDS = ("workers", "device", "frame_rotations")
 
 
 @dataclass(frozen=True)
@@ -49,6 +59,8 @@ class StudySpec:
     steps / minutes: the training budget of every cell: optimiser steps or wall minutes (at most one;
         neither = the paper's epoch count, 60000 / demos).
     overrides: ``KEY=VALUE`` config overrides for every cell (``train.lr``, ``policy.lmax``, ...).
+    frame_rotations: rotation specs as ``isp eval --frame-rotation`` takes them (``z:45``,
+        ``x:90,y:90``, ...): each finished cell's best checkpoint is also evaluated in each rotated frame.
     """
 
     methods: tuple[str, ...]
@@ -65,6 +77,7 @@ class StudySpec:
     workers: int = 2
     device: str = "cpu"
     overrides: dict[str, str] = field(default_factory=dict)
+    frame_rotations: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         if not (self.methods and self.tasks and self.demos and self.seeds):
@@ -80,6 +93,9 @@ class StudySpec:
         for key in self.overrides:
             if key.split(".")[0] not in ("policy", "data", "train"):
                 raise ConfigError(f"study override {key!r}: expected policy.KEY, data.KEY or train.KEY")
+        _check_frame_rotations(self.frame_rotations)
+        if self.frame_rotations and self.overrides.get("train.top_k", "").strip() == "0":
+            raise ConfigError("frame_rotations evaluate each cell's best checkpoint, which train.top_k=0 does not keep")
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -98,6 +114,25 @@ class StudySpec:
     def differences(self, other: "StudySpec") -> list[str]:
         mine, theirs = self.to_dict(), other.to_dict()
         return [f"{k}: {mine[k]!r} -> {theirs[k]!r}" for k in mine if k not in RUNTIME_FIELDS and mine[k] != theirs[k]]
+
+
+def _check_frame_rotations(specs: tuple[str, ...]) -> None:
+    """Every spec parses (as ``isp eval --frame-rotation`` parses it) to a finite rotation; none repeats."""
+    from isp.policies.frame_rotation import canonical_rotation, parse_frame_rotation
+
+    if isinstance(specs, str) or not all(isinstance(text, str) for text in specs):
+        raise ConfigError(f"frame_rotations: expected a list of rotation specs (strings), got {specs!r}")
+    seen: set[str] = set()
+    for text in specs:
+        try:
+            finite = all(map(math.isfinite, parse_frame_rotation(text).flat))
+        except ValueError:  # math.cos of an infinite angle
+            finite = False
+        if not finite:
+            raise ConfigError(f"frame rotation {text!r}: the angles must be finite numbers of degrees")
+        if canonical_rotation(text) in seen:
+            raise ConfigError(f"frame rotation {text!r} is given twice")
+        seen.add(canonical_rotation(text))
 
 
 @dataclass(frozen=True)
@@ -160,23 +195,78 @@ def _latest_state(run_dir: Path) -> dict[str, Any] | None:
     return read_json(path, ConfigError)["state"] if path.is_file() else None
 
 
+def best_checkpoint(run_dir: Path, step: int) -> Path | None:
+    """The checkpoint a run kept from step ``step`` (a top-k ``best-*`` one, else ``latest``), or None."""
+    from isp.train.checkpoints import BEST_PREFIX, LATEST, checkpoint_metadata
+    from isp.train.rundir import CHECKPOINTS, CONFIG_FILE
+
+    root = run_dir / CHECKPOINTS
+    for path in [*sorted(root.glob(BEST_PREFIX + "*")), root / LATEST]:
+        if (path / CONFIG_FILE).is_file() and checkpoint_metadata(path).get("step") == step:
+            return path
+    return None
+
+
 def cell_result(cell: Cell, run_dir: Path) -> dict[str, Any]:
     """The study record of a finished cell, from its ``metrics.jsonl``: max-over-training success
-    (and when it came), the last evaluation, the wall time and the final open-loop action error."""
+    (and when it came, and the name of the checkpoint saved then), the last evaluation, the wall
+    time and the final open-loop action error."""
     records = read_metrics(run_dir)
     evals = [r for r in records if r.get("kind") == "eval"]
     errors = [r for r in records if r.get("kind") == "action_error"]
     best = max(evals, key=lambda r: r["eval/success_rate"], default=None)
+    kept = None if best is None else best_checkpoint(run_dir, best["step"])
     return {
         "cell": cell.name, "task": cell.task, "demos": cell.demos, "method": cell.method, "seed": cell.seed,
         "steps": max((r.get("step", 0) for r in records), default=0),
         "wall_s": round(max((r.get("time", 0.0) for r in records), default=0.0), 1),
         "best_success": None if best is None else best["eval/success_rate"],
         "best_step": None if best is None else best["step"],
+        "best_checkpoint": None if kept is None else kept.name,
         "final_success": evals[-1]["eval/success_rate"] if evals else None,
         "evals": [[round(r["time"], 1), r["step"], r["eval/success_rate"]] for r in evals],
         "val_pos_err_mm": errors[-1].get("val/pos_err_mm") if errors else None,
     }
+
+
+def frame_rotation_path(run_dir: Path, text: str) -> Path:
+    """The file of a cell's evaluation in the frame rotated by ``text`` (one file per rotation spec)."""
+    from isp.policies.frame_rotation import rotation_file_name
+
+    return run_dir / FRAME_ROTATIONS / (rotation_file_name(text) + ".json")
+
+
+def frame_rotation_successes(spec: StudySpec, run_dir: Path, record: dict[str, Any],
+                             say: Callable[[str], None]) -> dict[str, float | None]:
+    """Success of a finished cell's best checkpoint (``record``'s) in each of ``spec.frame_rotations``,
+    on the cell's own evaluation episodes: read from :func:`frame_rotation_path`, or evaluated there
+    first (an :func:`isp.train.evaluation.write_results` file); None for a cell never evaluated."""
+    if not spec.frame_rotations or record["best_step"] is None:
+        return dict.fromkeys(spec.frame_rotations)
+    if record["best_checkpoint"] is None:
+        raise CheckpointError(f"{run_dir}: the checkpoint of its best evaluation (step {record['best_step']}) "
+                              "was not kept; the frame rotations need it")
+    from isp.policies.frame_rotation import parse_frame_rotation
+    from isp.train.checkpoints import checkpoint_metadata
+    from isp.train.evaluation import evaluate_checkpoint, write_results
+    from isp.train.rundir import CHECKPOINTS, CONFIG_FILE
+
+    successes: dict[str, float | None] = {}
+    for text in spec.frame_rotations:
+        path = frame_rotation_path(run_dir, text)
+        if not path.is_file():
+            checkpoint = run_dir / CHECKPOINTS / record["best_checkpoint"]
+            say(f"{checkpoint.name} in the frame rotated by {text}")
+            metadata = checkpoint_metadata(checkpoint)
+            train = read_json(run_dir / CONFIG_FILE, ConfigError)["train"]
+            summary = evaluate_checkpoint(
+                checkpoint, metadata["task"], train["n_eval_episodes"], workers=spec.workers, device=spec.device,
+                frame_rotation=parse_frame_rotation(text), seed=train["eval_seed"], env_kwargs=metadata["eval_env"],
+                echo=lambda message: None, progress=False,
+            )
+            write_results(path, {**summary, "frame_rotation_spec": text}, checkpoint)
+        successes[text] = read_json(path, ConfigError)["eval/success_rate"]
+    return successes
 
 
 def _check_spec(out: Path, spec: StudySpec) -> None:
@@ -238,7 +328,10 @@ def run_study(spec: StudySpec, out: str | Path, echo: Callable[[str], None] = pr
             start = time.perf_counter()
             _train_cell(spec, cell, dataset, run_dir)
             trained_s.append(time.perf_counter() - start)
-        results.append(cell_result(cell, run_dir))
+        record = cell_result(cell, run_dir)
+        record["frame_rotation_success"] = frame_rotation_successes(
+            spec, run_dir, record, lambda message: echo(f"[study] cell {index}/{len(grid)} {cell.name}: {message}"))
+        results.append(record)
         atomic_write_text(out / RESULTS, "".join(json.dumps(r) + "\n" for r in results))
     write_study_report(out, results)
     echo(f"[study] {len(grid)} cells done: {out / 'results.md'}")

@@ -2,7 +2,9 @@
 
 ``results.md``: one row per method, one column per task and demo count, each entry the mean and
 the spread (sample standard deviation) over seeds of the max-over-training success, with the seed
-count, plus the mean wall time per cell. ``success_vs_demos.png``: that mean against the demo
+count, plus the mean wall time per cell; after each (task, demos) column, one per frame rotation
+(the cells' best checkpoints in that rotated frame, ``frame_rotation_success``), the same way.
+``success_vs_demos.png``: that mean against the demo
 count, one panel per task (both plots only once some cell has been evaluated). ``success_vs_time.png``: every evaluation's success against the cell's
 training wall time, averaged over seeds at each evaluation index, at the largest demo count.
 """
@@ -23,37 +25,54 @@ def _groups(results: list[dict[str, Any]]) -> dict[tuple[str, str, int], list[di
     return groups
 
 
+def _over_seeds(values: list[float | None]) -> dict[str, Any]:
+    """Mean (None without values), sample standard deviation (0 for one) and count of the values given."""
+    given = [v for v in values if v is not None]
+    return {"seeds": len(given), "mean": statistics.fmean(given) if given else None,
+            "spread": statistics.stdev(given) if len(given) > 1 else 0.0}
+
+
 def summarize(results: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """Per (method, task, demos): mean, spread and count over seeds of the best success; mean wall time."""
+    """Per (method, task, demos): mean, spread and count over seeds of the best success, the same
+    per frame rotation (``rotations``), and the mean wall time."""
+    specs = list(dict.fromkeys(spec for r in results for spec in r.get("frame_rotation_success", {})))
     rows = []
     for (method, task, demos), records in _groups(results).items():
-        best = [r["best_success"] for r in records if r["best_success"] is not None]
         rows.append({
-            "method": method, "task": task, "demos": demos, "seeds": len(best),
-            "mean": statistics.fmean(best) if best else None,
-            "spread": statistics.stdev(best) if len(best) > 1 else 0.0,
+            "method": method, "task": task, "demos": demos, **_over_seeds([r["best_success"] for r in records]),
+            "rotations": {spec: _over_seeds([r.get("frame_rotation_success", {}).get(spec) for r in records])
+                          for spec in specs},
             "wall_s": statistics.fmean(r["wall_s"] for r in records),
         })
     return rows
 
 
+def _entry(stats: dict[str, Any] | None) -> str:
+    if stats is None or stats["mean"] is None:
+        return "-"
+    return f"{100 * stats['mean']:.0f} ± {100 * stats['spread']:.0f} ({stats['seeds']})"
+
+
 def format_table(rows: list[dict[str, Any]]) -> str:
-    """Markdown: methods down, (task, demos) across; ``mean ± spread (n)`` in percent."""
+    """Markdown: methods down, (task, demos) across, each followed by its frame-rotation columns;
+    ``mean ± spread (n)`` in percent. The mean over columns is over the unrotated ones."""
     columns = sorted({(r["task"], r["demos"]) for r in rows}, key=lambda c: (c[0], c[1]))
+    specs = list(dict.fromkeys(spec for r in rows for spec in r["rotations"]))
     methods = list(dict.fromkeys(r["method"] for r in rows))
     index = {(r["method"], r["task"], r["demos"]): r for r in rows}
-    lines = ["| method | " + " | ".join(f"{t} {d} demos" for t, d in columns) + " | mean over columns | wall time per cell |",
-             "|---|" + "---|" * (len(columns) + 2)]
+    headers = [f"{t} {d} demos" + suffix for t, d in columns for suffix in ["", *(f", frame {s}" for s in specs)]]
+    mean_header = "mean over unrotated columns" if specs else "mean over columns"
+    lines = ["| method | " + " | ".join(headers) + f" | {mean_header} | wall time per cell |",
+             "|---|" + "---|" * (len(headers) + 2)]
     for method in methods:
         cells, means, walls = [], [], []
         for column in columns:
             row = index.get((method, *column))
-            if row is None or row["mean"] is None:
-                cells.append("-")
-                continue
-            cells.append(f"{100 * row['mean']:.0f} ± {100 * row['spread']:.0f} ({row['seeds']})")
-            means.append(row["mean"])
-            walls.append(row["wall_s"])
+            cells.append(_entry(row))
+            cells.extend(_entry(None if row is None else row["rotations"][spec]) for spec in specs)
+            if row is not None and row["mean"] is not None:
+                means.append(row["mean"])
+                walls.append(row["wall_s"])
         overall = f"{100 * statistics.fmean(means):.1f}" if means else "-"
         wall = f"{statistics.fmean(walls) / 60:.1f} min" if walls else "-"
         lines.append(f"| {method} | " + " | ".join(cells) + f" | {overall} | {wall} |")
@@ -112,8 +131,10 @@ def _plot_vs_time(results: list[dict[str, Any]], path: Path) -> None:
 def write_study_report(out: Path, results: list[dict[str, Any]]) -> None:
     """``results.md`` and the two plots under ``out``."""
     rows = summarize(results)
+    rotated = ("\n\nA column \"frame SPEC\": the cells' best checkpoints on the same episodes with the robot's world "
+               "frame rotated by SPEC (`isp eval --frame-rotation SPEC`)." if any(r["rotations"] for r in rows) else "")
     text = ("# Study results\n\nMax-over-training success on the fixed evaluation seeds, mean ± spread over "
-            "training seeds (number of seeds), in percent.\n\n" + format_table(rows))
+            "training seeds (number of seeds), in percent." + rotated + "\n\n" + format_table(rows))
     atomic_write_text(Path(out) / "results.md", text)
     if any(r["mean"] is not None for r in rows):  # cells without evaluations have nothing to plot
         _plot_vs_demos(rows, Path(out) / "success_vs_demos.png")
