@@ -4,8 +4,9 @@ For each variant and size: parameters (total, U-Net, encoder), policy constructi
 observation encoder (``encode_obs``, batch 1), one denoiser step (``denoise_with_cond``, batch 1),
 ``predict_action`` at batch 1 with DDIM 16 and DDPM 100 steps, and one training step (loss,
 backward, AdamW step) at batch 8 and 64. Times are the best of ``--repeats`` runs after one
-warm-up run. ``--quick`` skips DDPM 100 and the batch-64 training step at the default size
-(minutes each on a 2-core CPU) and runs one repeat.
+warm-up run. ``--quick`` skips DDPM 100 and the batch-64 training step at the default and
+``light`` sizes (minutes each on a 2-core CPU) and runs one repeat. FLOPs of every preset side by
+side: ``benchmarks/preset_flops.py``.
 
     .venv/bin/python benchmarks/bench_isp.py                         # everything
     .venv/bin/python benchmarks/bench_isp.py --quick --variants isp_so3 --sizes default
@@ -67,7 +68,7 @@ def run(variant: str, size: str, args: argparse.Namespace) -> None:
     device = torch.device(args.device)
     sync = torch.cuda.synchronize if device.type == "cuda" else (lambda: None)
     preset = None if size == "default" else size
-    heavy = size == "default"
+    heavy = size != "tiny"
     repeats = 1 if args.quick else args.repeats
     generator = torch.Generator().manual_seed(0)
 
@@ -129,11 +130,11 @@ def run(variant: str, size: str, args: argparse.Namespace) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--variants", nargs="+", default=["isp_so3", "isp_so2"], choices=["isp_so3", "isp_so2"])
-    parser.add_argument("--sizes", nargs="+", default=["default", "tiny"], choices=["default", "tiny"])
+    parser.add_argument("--sizes", nargs="+", default=["default", "tiny"], choices=["default", "light", "tiny"])
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--repeats", type=int, default=2)
     parser.add_argument("--threads", type=int, default=None, help="torch.set_num_threads (default: torch's choice)")
-    parser.add_argument("--quick", action="store_true", help="skip DDPM 100 and batch 64 at the default size; 1 repeat")
+    parser.add_argument("--quick", action="store_true", help="skip DDPM 100 and batch 64 at the default and light sizes; 1 repeat")
     args = parser.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)

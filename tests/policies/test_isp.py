@@ -1,14 +1,18 @@
 """ISP-SO(3) / ISP-SO(2): whole-denoiser equivariance, API shapes, save/load, config."""
 
+import dataclasses
+
 import pytest
 import torch
+from torch.utils.flop_counter import FlopCounterMode
 
 import isp
 from isp.errors import ConfigError
 from isp.policies.base import policy_class
+from isp.policies.config import build_config
 from transfer_log import count_transfers
 from isp.geometry.actions import rotate_action, rotate_observation
-from isp.geometry.groups import cyclic_group_z, icosahedral_group
+from isp.geometry.groups import cyclic_group_z, icosahedral_group, left_action_permutation
 from isp.geometry.rotations import matrix_to_quat, random_rotations, rotation_about_z
 
 
@@ -110,6 +114,9 @@ def test_configs_and_presets():
     default = policy_class("isp_so3").config_class()
     assert (default.lmax, default.encoder_out_channels, default.sphere_channels) == (6, 1024, (64, 64, 128))
     assert (default.down_dims, default.kernel_size, default.step_embed_dim) == ((256, 512, 1024), 5, 128)
+    light = build_config(policy_class("isp_so3").config_class, "light")
+    changed = {f.name for f in dataclasses.fields(default) if getattr(light, f.name) != getattr(default, f.name)}
+    assert changed == {"encoder_channels", "encoder_out_channels", "down_dims"}  # the paper's method, narrower
     with pytest.raises(ConfigError, match="group"):
         isp.make_policy("isp_so3", "tiny", group="D4")
     with pytest.raises(ConfigError, match="activation"):
@@ -182,3 +189,49 @@ def test_eef_offset_frame_keeps_the_symmetry_group(name):
     policy = make(name, action_frame="eef_offset")
     assert policy.config.is_equivariant
     assert torch.equal(policy.symmetry_group(), make(name).symmetry_group())
+
+
+def generated_order(H: torch.Tensor, generators: tuple[int, ...]) -> int:
+    """The order of the subgroup of H (identity first) that the elements ``H[generators]`` generate."""
+    product = left_action_permutation(H, H)  # H[a] @ H[i] == H[product[a, i]]
+    reached, frontier = {0}, [0]
+    while frontier:
+        i = frontier.pop()
+        for j in {int(product[a, i]) for a in generators} - reached:
+            reached.add(j)
+            frontier.append(j)
+    return len(reached)
+
+
+@pytest.mark.parametrize("name,generators", [("isp_so3", (1, 13)), ("isp_so2", (1,))], ids=["isp_so3", "isp_so2"])
+def test_light_preset_is_exactly_H_equivariant(name, generators):
+    """The ``light`` preset at its own sizes (76 px, lmax 6, |S| = |H|), in float64, for elements that
+    generate H (checked): exactness for them gives it for their products, i.e. all of H, at a
+    thirtieth of the cost of all 60 elements of I60 (about 1 s each on 2 cores)."""
+    torch.manual_seed(0)
+    policy = isp.make_policy(name, "light").double().eval()
+    H = policy.symmetry_group()
+    assert generated_order(H, generators) == len(H)
+    errors = relative_errors(policy, H[list(generators)], torch.Generator().manual_seed(12))
+    assert errors.max() <= 1e-8, errors.max()
+
+
+def training_flops_per_sample(name: str, preset: str | None) -> float:
+    """FLOPs of one ``compute_loss`` and its backward at batch 2, halved, at the preset's sizes; on
+    the meta device, since FlopCounterMode counts from shapes alone."""
+    torch.manual_seed(0)
+    policy = isp.make_policy(name, preset).to("meta").train()
+    generator = torch.Generator().manual_seed(13)
+    obs = random_obs(policy.config, 2, generator, torch.float32)
+    batch = {"obs": {key: value.to("meta") for key, value in obs.items()},
+             "action": torch.randn(2, policy.config.horizon, 10, device="meta")}
+    with FlopCounterMode(display=False) as counter:
+        policy.compute_loss(batch).backward()
+    return counter.get_total_flops() / 2
+
+
+def test_light_preset_trains_with_at_most_a_third_of_the_paper_flops():
+    """isp_so3 ``light`` against the paper's sizes (the config defaults), both at the paper's 76 px
+    images (benchmarks/preset_flops.py prints the whole table)."""
+    paper, light = (training_flops_per_sample("isp_so3", preset) for preset in (None, "light"))
+    assert 3 * light <= paper, (paper / 1e9, light / 1e9)

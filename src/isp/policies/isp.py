@@ -139,6 +139,28 @@ _SMALL: dict[str, Any] = {
     "image_history": False,
 }
 
+#: the paper's ISP at under a third of its training compute: the same 76 px images of both
+#: observation steps, C8 CNN (no field norm), lmax 6, S = H (60 elements for I60) and sphere, SO(3)
+#: and embedding widths; only the two parts that hold the FLOPs are narrower. Training forward +
+#: backward per sample (FlopCounterMode, batch 2, ``benchmarks/preset_flops.py``): 267.9 GFLOP at
+#: the paper's sizes, of which the C8 CNN 144.8 and the U-Net, which runs on all 60 elements, 107.2;
+#: here 79.1 (3.39x less; CNN 36.3, U-Net 27.5; predict_action 646.9 -> 182.9 GFLOP; parameters
+#: 80.1M -> 26.6M). Half the CNN's fields and half the U-Net's channels (FLOPs / 4 each), both still
+#: wider than what they map (per element the U-Net sees 64 sampled channels and a 2 x 128
+#: condition); the rest (projection, spherical and SO(3) convs, embeddings: about 15.5 GFLOP in
+#: both) is the method and stays whole. At initialisation on lift images (96 px demos, centre 76)
+#: the half-width CNN has the paper CNN's share of dead invariant outputs
+#: (``benchmarks/activation_stats.py``, seeds 0, 1: 41% and 45% against 43% and 41%), so it needs no
+#: field norm either. Not chosen: the full-width CNN on the last image only
+#: (``image_history=false``) costs 74.6 alone, so the rest would have to shrink 8x (U-Net 64/128/256
+#: and lmax 4: 86.2, 3.1x); this preset with ``image_history=false`` is 58.2 (4.6x). isp_so2 (one
+#: image, 8 elements): 100.3 -> 33.5 (2.996x). Exactly H-equivariant, like any change of widths.
+_LIGHT: dict[str, Any] = {
+    "encoder_channels": (8, 8, 16, 32, 64),
+    "encoder_out_channels": 512,
+    "down_dims": (128, 256, 512),
+}
+
 IMAGE_ENCODERS = ("c8", "resnet")
 #: per element and observation step, the proprioception's local-frame lift: 2 gripper values, 3 vectors
 PROPRIO_LIFT_DIM = 2 + 3 * 3
@@ -149,7 +171,7 @@ ABLATIONS: dict[str, dict[str, Any]] = {
     "no_equivariant_unet": {"equivariant_unet": False},
     "delta": {"rotation_correction": False, "action_frame": "gripper"},
 }
-_PRESETS: dict[str, dict[str, Any]] = {"tiny": _TINY, "small": _SMALL, **ABLATIONS}
+_PRESETS: dict[str, dict[str, Any]] = {"tiny": _TINY, "small": _SMALL, "light": _LIGHT, **ABLATIONS}
 
 
 @dataclasses.dataclass
