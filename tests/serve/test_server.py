@@ -70,7 +70,9 @@ def test_inference_thread_uses_the_servers_thread_count(policy, unusual_threads)
         PolicyServer(policy, num_threads=0)
 
 
-def wait_for(predicate, timeout=5.0):
+def wait_for(predicate, timeout=30.0):
+    """Poll ``predicate`` until it holds (True) or ``timeout`` s pass (False); a loaded CI machine may
+    take seconds, and a passing wait returns at once."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         if predicate():

@@ -220,7 +220,11 @@ def test_paper_protocol_covers_every_task_with_the_papers_settings(tmp_path):
 
 @pytest.mark.slow
 def test_paper_protocols_first_cell_starts_and_checkpoints_on_the_cpu(tmp_path):
-    """The first cell at the paper's sizes, cut to 2 demos, a batch of 2 and one step, no rollouts."""
+    """The first cell at the paper's sizes, cut to 2 demos, a batch of 2 and one step, no rollouts.
+
+    It takes well under a minute on an idle 2-core machine (the printed time); the bound is 5
+    minutes because a loaded machine took 92 s (a timed test must not fail with the load), while a
+    cell that trained or evaluated for real would take hours."""
     import time
 
     from isp.sim.tasks import TASKS
@@ -236,4 +240,4 @@ def test_paper_protocols_first_cell_starts_and_checkpoints_on_the_cpu(tmp_path):
     print(f"\npaper protocol, first cell cut to one step: {seconds:.0f} s including 2 demos")
     assert state["step"] == 1 and state["finished"]
     assert json.loads((run_dir / "config.json").read_text())["policy_config"]["encoder_channels"] == [16, 16, 32, 64, 128]
-    assert seconds < 60
+    assert seconds < 300
