@@ -14,7 +14,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", required=True, help="output .hdf5 file (re-run the same command to resume it)")
     parser.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
     parser.add_argument("--seed", type=int, default=0, help="first episode seed; seeds seed, seed+1, ... are tried in order")
-    parser.add_argument("--image-size", type=int, default=84, help="eye-in-hand image height = width (84 or 224)")
+    parser.add_argument("--image-size", type=int, default=84, help="eye-in-hand image height = width in pixels (default 84; 224 for the paper's large images, 48 or 96 for CPU runs)")
     parser.add_argument(
         "--steps-after-success", type=int, default=STEPS_AFTER_SUCCESS,
         help=f"steps the expert goes on recording after the task first succeeds (default {STEPS_AFTER_SUCCESS})",
