@@ -13,13 +13,10 @@ memory: seconds for the whole table); ``--device cpu`` computes for real and giv
 from __future__ import annotations
 
 import argparse
-from typing import Callable
-
 import torch
-from torch.utils.flop_counter import FlopCounterMode
 
 import isp
-from bench_isp import count, make_batch
+from bench_isp import count, gflop, make_batch
 
 #: (policy, preset); None, the paper's sizes, comes first for each policy: the ratios divide by it
 ROWS: tuple[tuple[str, str | None], ...] = (
@@ -27,13 +24,6 @@ ROWS: tuple[tuple[str, str | None], ...] = (
     ("isp_so2", None), ("isp_so2", "light"), ("isp_so2", "small"),
     ("diffusion_policy", None), ("diffusion_policy", "small"),
 )
-
-
-def flops(fn: Callable[..., object], *args: object) -> int:
-    """Floating-point operations of ``fn(*args)``, backward included if ``fn`` runs one."""
-    with FlopCounterMode(display=False) as counter:
-        fn(*args)
-    return counter.get_total_flops()
 
 
 def measure(name: str, preset: str | None, device: torch.device) -> tuple[int, float, float]:
@@ -44,9 +34,9 @@ def measure(name: str, preset: str | None, device: torch.device) -> tuple[int, f
     policy = policy.to(device)
     generator = torch.Generator().manual_seed(0)
     batch = make_batch(policy.train(), 2, device, generator)
-    train = flops(lambda: policy.compute_loss(batch).backward()) / 2e9
+    train = gflop(lambda: policy.compute_loss(batch).backward()) / 2
     obs = make_batch(policy.eval(), 1, device, generator)["obs"]
-    return parameters, train, flops(policy.predict_action, obs) / 1e9
+    return parameters, train, gflop(lambda: policy.predict_action(obs))
 
 
 def main() -> None:

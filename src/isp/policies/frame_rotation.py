@@ -79,6 +79,8 @@ def parse_frame_rotation(spec: str) -> np.ndarray:
             angle = float(degrees)
         except ValueError:
             raise fail(f"{degrees!r} is not an angle in degrees") from None
+        if not math.isfinite(angle):
+            raise fail("the angles must be finite numbers of degrees")
         g = axis_rotation(axis.strip(), angle) @ g
     return g
 

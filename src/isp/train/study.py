@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import math
 import shutil
 import time
 from dataclasses import dataclass, field
@@ -117,19 +116,14 @@ class StudySpec:
 
 
 def _check_frame_rotations(specs: tuple[str, ...]) -> None:
-    """Every spec parses (as ``isp eval --frame-rotation`` parses it) to a finite rotation; none repeats."""
+    """Every spec parses (as ``isp eval --frame-rotation`` parses it); none repeats."""
     from isp.policies.frame_rotation import canonical_rotation, parse_frame_rotation
 
     if isinstance(specs, str) or not all(isinstance(text, str) for text in specs):
         raise ConfigError(f"frame_rotations: expected a list of rotation specs (strings), got {specs!r}")
     seen: set[str] = set()
     for text in specs:
-        try:
-            finite = all(map(math.isfinite, parse_frame_rotation(text).flat))
-        except ValueError:  # math.cos of an infinite angle
-            finite = False
-        if not finite:
-            raise ConfigError(f"frame rotation {text!r}: the angles must be finite numbers of degrees")
+        parse_frame_rotation(text)
         if canonical_rotation(text) in seen:
             raise ConfigError(f"frame rotation {text!r} is given twice")
         seen.add(canonical_rotation(text))
@@ -251,14 +245,15 @@ def frame_rotation_successes(spec: StudySpec, run_dir: Path, record: dict[str, A
     from isp.train.evaluation import evaluate_checkpoint, write_results
     from isp.train.rundir import CHECKPOINTS, CONFIG_FILE
 
+    checkpoint = run_dir / CHECKPOINTS / record["best_checkpoint"]
+    if any(not frame_rotation_path(run_dir, text).is_file() for text in spec.frame_rotations):
+        metadata = checkpoint_metadata(checkpoint)
+        train = read_json(run_dir / CONFIG_FILE, ConfigError)["train"]
     successes: dict[str, float | None] = {}
     for text in spec.frame_rotations:
         path = frame_rotation_path(run_dir, text)
         if not path.is_file():
-            checkpoint = run_dir / CHECKPOINTS / record["best_checkpoint"]
             say(f"{checkpoint.name} in the frame rotated by {text}")
-            metadata = checkpoint_metadata(checkpoint)
-            train = read_json(run_dir / CONFIG_FILE, ConfigError)["train"]
             summary = evaluate_checkpoint(
                 checkpoint, metadata["task"], train["n_eval_episodes"], workers=spec.workers, device=spec.device,
                 frame_rotation=parse_frame_rotation(text), seed=train["eval_seed"], env_kwargs=metadata["eval_env"],
