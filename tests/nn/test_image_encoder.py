@@ -86,10 +86,11 @@ def test_layers_commute_with_rot90(layer, fields_in, fields_out, generator):
         assert relative(module(x_rot), torch.rot90(roll_fields(y, 3), 1, (-2, -1))) > 1e-2
 
 
-@pytest.mark.parametrize("field_norm", [False, True])
+@pytest.mark.parametrize("field_norm, activation", [(False, "relu"), (True, "relu"), (False, "elu")])
 @pytest.mark.parametrize("size", [44, 46])  # 46 takes the odd-size pooling path (42 -> 21 -> 11 -> 6)
-def test_encoder_is_exactly_rot90_equivariant(size, field_norm, generator):
-    encoder = C8ImageEncoder(TINY, out_channels=6, generator=generator, field_norm=field_norm).double()
+def test_encoder_is_exactly_rot90_equivariant(size, field_norm, activation, generator):
+    encoder = C8ImageEncoder(TINY, out_channels=6, generator=generator, field_norm=field_norm,
+                             activation=activation).double()
     for module in encoder.modules():  # trained-looking norms: per-field scales and shifts not 1 and 0
         if isinstance(module, FieldNorm):
             module.weight.data.uniform_(0.5, 1.5, generator=generator)
@@ -99,7 +100,7 @@ def test_encoder_is_exactly_rot90_equivariant(size, field_norm, generator):
     assert out.shape == (2, 6, C8ImageEncoder.output_size(size), C8ImageEncoder.output_size(size))
     assert out.abs().sum() > 0
     errors = [relative(encoder(torch.rot90(image, k, (-2, -1))), torch.rot90(out, k, (-2, -1))) for k in range(4)]
-    print(f"\nC8 encoder (field_norm={field_norm}), image {size}x{size}, rot90 k=0..3 relative error: "
+    print(f"\nC8 encoder (field_norm={field_norm}, {activation}), image {size}x{size}, rot90 k=0..3 relative error: "
           f"{['%.1e' % e for e in errors]}")
     assert max(errors) <= 1e-10
     # a test that can fail: the output is not invariant to rotation without the spatial turn

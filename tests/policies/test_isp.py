@@ -169,6 +169,17 @@ def test_a_finer_encoder_map_keeps_exact_equivariance(name):
     assert errors.max() <= 1e-8, errors.max()
 
 
+@pytest.mark.parametrize("name", ["isp_so2", "isp_so3"])
+def test_an_elu_encoder_keeps_exact_equivariance(name):
+    policy = make(name, encoder_activation="elu").double().eval()
+    signal = policy.sphere_encoder.sphere_signal(torch.rand(4, *policy.config.image_shape, dtype=torch.float64))
+    assert (signal < 0).any()  # ELU, not ReLU: negative values pass
+    errors = relative_errors(policy, policy.symmetry_group(), torch.Generator().manual_seed(12))
+    assert errors.max() <= 1e-8, errors.max()
+    with pytest.raises(ConfigError, match="encoder_activation"):
+        make(name, encoder_activation="tanh")
+
+
 def test_sampling_offsets_enlarge_S_and_keep_equivariance():
     policy = make("isp_so2", sampling_offsets=2).double().eval()
     assert policy.n_elements == 16

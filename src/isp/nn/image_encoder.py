@@ -22,7 +22,8 @@ up to floating-point summation order. 45-degree turns are only approximate (a pi
 * regular -> trivial (invariant): ``K_j(y) = psi(r^-j y)``, summed over j.
 
 Biases are one per regular field (constant over its 8 channels). ReLU and max-pooling act pointwise,
-which keeps regular fields equivariant. The published encoder has no normalisation layers;
+which keeps regular fields equivariant; so does any other pointwise nonlinearity (``activation="elu"``:
+``x`` for x > 0, ``exp(x) - 1`` below, whose gradient never vanishes, so no field or output can die). The published encoder has no normalisation layers;
 ``field_norm=True`` adds a :class:`FieldNorm` (GroupNorm with one group per field) before every ReLU
 of the trunk and before the invariant head, which keeps narrow encoders alive (see :class:`FieldNorm`).
 
@@ -41,7 +42,7 @@ cached (keyed on the weights' version, dtype and device) under ``torch.no_grad()
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from typing import Callable, Sequence
 
 import torch
 import torch.nn.functional as F
@@ -49,6 +50,15 @@ from torch import nn
 
 GROUP_ORDER = 8
 _RING_WIDTH = 0.6
+#: the pointwise nonlinearities of the CNN (the published one: relu)
+ENCODER_ACTIVATIONS: dict[str, Callable[[torch.Tensor], torch.Tensor]] = {"relu": F.relu, "elu": F.elu}
+
+
+def encoder_activation(name: str) -> Callable[[torch.Tensor], torch.Tensor]:
+    """The pointwise function called ``name`` in :data:`ENCODER_ACTIVATIONS` (ValueError otherwise)."""
+    if name not in ENCODER_ACTIVATIONS:
+        raise ValueError(f"encoder activation {name!r} is not one of {', '.join(ENCODER_ACTIVATIONS)}")
+    return ENCODER_ACTIVATIONS[name]
 
 
 def _max_frequency(rho: int, outer: int) -> int:
@@ -251,11 +261,13 @@ class FieldNorm(nn.Module):
 class ResidualBlock(nn.Module):
     """``relu(conv3x3(relu(conv3x3(x))) + skip(x))``; skip is identity or a 1x1 regular conv (no bias).
     With ``field_norm``, a :class:`FieldNorm` follows each 3x3 conv (which then has no bias):
-    ``relu(n2(conv2(relu(n1(conv1(x))))) + skip(x))``."""
+    ``relu(n2(conv2(relu(n1(conv1(x))))) + skip(x))``. ``activation`` names the nonlinearity
+    (:data:`ENCODER_ACTIVATIONS`)."""
 
     def __init__(self, in_fields: int, out_fields: int, generator: torch.Generator | None = None,
-                 field_norm: bool = False) -> None:
+                 field_norm: bool = False, activation: str = "relu") -> None:
         super().__init__()
+        self.act = encoder_activation(activation)
         bias = not field_norm
         self.conv1 = RegularConv(in_fields, out_fields, 3, padding=1, bias=bias, generator=generator)
         # the residual branch starts small (gain RESIDUAL_GAIN), so the 8 blocks keep the signal scale
@@ -268,8 +280,8 @@ class ResidualBlock(nn.Module):
                                                                     generator=generator)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        out = self.norm2(self.conv2(F.relu(self.norm1(self.conv1(x)))))
-        return F.relu(out + (x if self.skip is None else self.skip(x)))
+        out = self.norm2(self.conv2(self.act(self.norm1(self.conv1(x)))))
+        return self.act(out + (x if self.skip is None else self.skip(x)))
 
 
 def _pool(x: torch.Tensor) -> torch.Tensor:
@@ -294,11 +306,13 @@ class C8ImageEncoder(nn.Module):
         field_norm: a :class:`FieldNorm` before every ReLU of the trunk and before the head (not in the
             published encoder).
         pools: 2x max-poolings, after stages 1 .. pools (the published encoder: 3).
+        activation: the pointwise nonlinearity after the lifting layer, in the blocks and after the
+            head (:data:`ENCODER_ACTIVATIONS`; the published encoder: relu).
     """
 
     def __init__(self, channels: Sequence[int] = (16, 16, 32, 64, 128), out_channels: int = 1024,
                  in_channels: int = 3, generator: torch.Generator | None = None, field_norm: bool = False,
-                 pools: int = 3) -> None:
+                 pools: int = 3, activation: str = "relu") -> None:
         super().__init__()
         channels = tuple(int(c) for c in channels)
         if len(channels) != 5 or min(channels) < 1:
@@ -308,11 +322,12 @@ class C8ImageEncoder(nn.Module):
         self.channels = channels
         self.pools = int(pools)
         self.out_channels = int(out_channels)
+        self.act = encoder_activation(activation)
         self.lift = LiftingConv(in_channels, channels[0], 5, bias=not field_norm, generator=generator)
         self.lift_norm = FieldNorm(channels[0]) if field_norm else nn.Identity()
         self.stages = nn.ModuleList(
-            nn.Sequential(ResidualBlock(channels[s], channels[s + 1], generator, field_norm),
-                          ResidualBlock(channels[s + 1], channels[s + 1], generator, field_norm))
+            nn.Sequential(ResidualBlock(channels[s], channels[s + 1], generator, field_norm, activation),
+                          ResidualBlock(channels[s + 1], channels[s + 1], generator, field_norm, activation))
             for s in range(4)
         )
         # the trunk's output is a sum of ReLUs (all positive): centring it keeps the head's outputs from
@@ -333,22 +348,22 @@ class C8ImageEncoder(nn.Module):
         return self.activations(image)["head"]
 
     def activations(self, image: torch.Tensor) -> dict[str, torch.Tensor]:
-        """The output of every ReLU, in order: ``lift``, ``stage{s}.block{b}`` (before pooling) and
+        """The output of every nonlinearity, in order: ``lift``, ``stage{s}.block{b}`` (before pooling) and
         ``head`` (the encoder's output); what ``benchmarks/activation_stats.py`` inspects."""
         if image.ndim != 4 or image.shape[-1] != image.shape[-2]:
             raise ValueError(f"C8ImageEncoder: expected square images (B, C, S, S), got {tuple(image.shape)}")
         if self.output_size(image.shape[-1], self.pools) < 1:
             raise ValueError(f"C8ImageEncoder: image side {image.shape[-1]} is too small for {self.pools} poolings")
-        x = F.relu(self.lift_norm(self.lift(image)))
+        x = self.act(self.lift_norm(self.lift(image)))
         out = {"lift": x}
         for index, stage in enumerate(self.stages):
             for b, block in enumerate(stage):
                 x = out[f"stage{index}.block{b}"] = block(x)
             if index < self.pools:
                 x = _pool(x)
-        out["head"] = F.relu(self.head(self.head_norm(x)))
+        out["head"] = self.act(self.head(self.head_norm(x)))
         return out
 
 
-__all__ = ["GROUP_ORDER", "steerable_basis", "LiftingConv", "RegularConv", "InvariantConv", "FieldNorm", "ResidualBlock",
+__all__ = ["GROUP_ORDER", "ENCODER_ACTIVATIONS", "encoder_activation", "steerable_basis", "LiftingConv", "RegularConv", "InvariantConv", "FieldNorm", "ResidualBlock",
            "C8ImageEncoder"]

@@ -43,7 +43,6 @@ from __future__ import annotations
 from typing import Sequence
 
 import torch
-import torch.nn.functional as F
 from torch import nn
 
 from isp.geometry.grids import healpix_hemisphere, quarter_turn_permutation
@@ -162,11 +161,14 @@ class ImageToSphereEncoder(nn.Module):
         generator: seeds the CNN weights.
         field_norm: the CNN's per-field normalisation (:class:`isp.nn.image_encoder.FieldNorm`).
         pools: the CNN's 2x poolings (3 as published; fewer give a finer map to project).
+        activation: the CNN's pointwise nonlinearity, also applied to the projected signal
+            (:data:`isp.nn.image_encoder.ENCODER_ACTIVATIONS`; published: relu).
     """
 
     def __init__(self, image_shape: Sequence[int] = (3, 76, 76), channels: Sequence[int] = (16, 16, 32, 64, 128),
                  out_channels: int = 1024, nside: int = 8, lmax: int = 6, sigma: float = 0.2,
-                 generator: torch.Generator | None = None, field_norm: bool = False, pools: int = 3) -> None:
+                 generator: torch.Generator | None = None, field_norm: bool = False, pools: int = 3,
+                 activation: str = "relu") -> None:
         super().__init__()
         image_shape = tuple(int(s) for s in image_shape)
         if len(image_shape) != 3 or image_shape[1] != image_shape[2]:
@@ -175,7 +177,7 @@ class ImageToSphereEncoder(nn.Module):
         self.lmax = lmax
         self.out_channels = int(out_channels)
         self.cnn = C8ImageEncoder(channels, out_channels, in_channels=image_shape[0], generator=generator,
-                                  field_norm=field_norm, pools=pools)
+                                  field_norm=field_norm, pools=pools, activation=activation)
         self.map_size = C8ImageEncoder.output_size(image_shape[1], pools)
         if self.map_size < 1:
             raise ValueError(f"ImageToSphereEncoder: image side {image_shape[1]} is too small for {pools} poolings")
@@ -187,12 +189,13 @@ class ImageToSphereEncoder(nn.Module):
         return sh_dim(self.lmax)
 
     def sphere_signal(self, images: torch.Tensor) -> torch.Tensor:
-        """(N, 3, S, S) -> (N, C, P) ReLU of the projected features, camera frame."""
+        """(N, 3, S, S) -> (N, C, P) the CNN's nonlinearity (ReLU as published) of the projected
+        features, camera frame."""
         if images.ndim != 4 or tuple(images.shape[1:]) != self.image_shape or not images.is_floating_point():
             expected = ", ".join(map(str, self.image_shape))
             raise ValueError(f"ImageToSphereEncoder: expected float images (N, {expected}), "
                              f"got {tuple(images.shape)} {images.dtype}")
-        return F.relu(self.projection(self.cnn(images)))
+        return self.cnn.act(self.projection(self.cnn(images)))
 
     def camera_coefficients(self, images: torch.Tensor) -> torch.Tensor:
         """(N, 3, S, S) -> (N, C, (lmax+1)^2) uncorrected coefficients (camera frame)."""

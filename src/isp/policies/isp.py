@@ -79,7 +79,7 @@ from isp.geometry.groups import (
 from isp.geometry.harmonics import so3_dim
 from isp.geometry.rotations import quat_to_matrix
 from isp.nn.group_sampling import FrameDecoder, GroupSampler, IrrepsToSO3, vectors_to_frames
-from isp.nn.image_encoder import C8ImageEncoder
+from isp.nn.image_encoder import ENCODER_ACTIVATIONS, C8ImageEncoder
 from isp.nn.resnet import ResNet18Backbone
 from isp.nn.sphere import (
     HarmonicTransform,
@@ -187,6 +187,8 @@ class IspConfig(DiffusionConfig):
         encoder_pools: 2x poolings of the C8 CNN (3 in the paper: 76 -> 7x7 map; fewer, a finer map).
         encoder_field_norm: a per-field GroupNorm before every ReLU of the C8 CNN (off in the paper;
             see :class:`isp.nn.image_encoder.FieldNorm`).
+        encoder_activation: the C8 CNN's pointwise nonlinearity, "relu" (the paper) or "elu" (no
+            dead fields or outputs); exactly equivariant either way.
         sphere_nside: HEALPix resolution of the projection hemisphere (8: 400 points).
         projection_sigma: width of the projection's Gaussian initialisation.
         sphere_channels: output channels of the S2 conv and the two SO(3) convs of the image branch.
@@ -235,6 +237,7 @@ class IspConfig(DiffusionConfig):
     encoder_out_channels: int = 1024
     encoder_field_norm: bool = False
     encoder_pools: int = 3
+    encoder_activation: str = "relu"
     sphere_nside: int = 8
     projection_sigma: float = 0.2
     sphere_channels: tuple[int, ...] = (64, 64, 128)
@@ -260,6 +263,9 @@ class IspConfig(DiffusionConfig):
             raise ConfigError(f"config key 'group': {exc}") from None
         if self.activation not in ACTIVATIONS:
             raise ConfigError(f"config key 'activation': {self.activation!r} is not one of {', '.join(ACTIVATIONS)}")
+        if self.encoder_activation not in ENCODER_ACTIVATIONS:
+            raise ConfigError(f"config key 'encoder_activation': {self.encoder_activation!r} is not one of "
+                              f"{', '.join(ENCODER_ACTIVATIONS)}")
         if len(self.sphere_channels) != 3:
             raise ConfigError(f"config key 'sphere_channels': expected 3 channel counts, got {self.sphere_channels}")
         if self.sampling_offsets < 1 or self.lmax < 1:
@@ -381,7 +387,7 @@ class IspPolicy(DiffusionPolicyBase):
             if c.image_encoder == "c8":
                 self.sphere_encoder = ImageToSphereEncoder(
                     c.image_shape, c.encoder_channels, c.encoder_out_channels, c.sphere_nside, L, c.projection_sigma,
-                    field_norm=c.encoder_field_norm, pools=c.encoder_pools,
+                    field_norm=c.encoder_field_norm, pools=c.encoder_pools, activation=c.encoder_activation,
                 )
             else:
                 self.sphere_encoder = ResNetSphereEncoder(
@@ -396,7 +402,8 @@ class IspPolicy(DiffusionPolicyBase):
         else:
             if c.image_encoder == "c8":
                 cnn = C8ImageEncoder(c.encoder_channels, c.encoder_out_channels, in_channels=c.image_shape[0],
-                                     field_norm=c.encoder_field_norm, pools=c.encoder_pools)
+                                     field_norm=c.encoder_field_norm, pools=c.encoder_pools,
+                                     activation=c.encoder_activation)
             else:
                 cnn = ResNetFeatureMap(c.image_shape, c.encoder_out_channels, c.resnet_width, c.encoder_pools)
             map_size = C8ImageEncoder.output_size(c.image_shape[1], c.encoder_pools)
