@@ -7,7 +7,9 @@ For each initialisation seed (and each trained checkpoint), every ReLU of the C8
 (``C8ImageEncoder.activations``) on ``--batch`` training windows' images (the policy's own image
 scaling and centre crop): per regular field (8 channels) or invariant output channel, the fraction of
 entries above zero. A unit whose fraction is below 5% is *dead* for these inputs (no gradient reaches
-its weights through the ReLU); above 95% it is *linear*. The last columns count both per layer.
+its weights through the ReLU); above 95% it is *linear*. The columns count both per layer, and
+``|x|`` is the layer's mean absolute output: its scale, which at the small widths (no normalisation)
+differs by up to 1000x between initialisation seeds.
 What it showed for the ``small`` presets' 2-field encoder on lift (see ``FieldNorm``): without
 per-field normalisation most fields are dead or linear, and 4 of 8 outputs are dead, a different set
 per seed; ``policy.encoder_field_norm=true`` leaves none stuck at the head.
@@ -40,11 +42,11 @@ def report(label: str, policy: torch.nn.Module, images: torch.Tensor) -> None:
     with torch.no_grad():
         layers = encoder_of(policy).activations(images)
     print(f"\n{label}")
-    print(f"  {'layer':<16} {'dead':>4} {'lin':>4}  live fraction per unit")
+    print(f"  {'layer':<16} {'dead':>4} {'lin':>4} {'|x|':>8}  live fraction per unit")
     for name, x in layers.items():
         live = live_fractions(name, x)
         dead, linear = int((live < 0.05).sum()), int((live > 0.95).sum())
-        print(f"  {name:<16} {dead:>4} {linear:>4}  " + " ".join(f"{v:.2f}" for v in live.tolist()))
+        print(f"  {name:<16} {dead:>4} {linear:>4} {x.abs().mean().item():>8.2g}  " + " ".join(f"{v:.2f}" for v in live.tolist()))
 
 
 def main() -> None:

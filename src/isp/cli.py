@@ -19,7 +19,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "generate": ("isp.sim.cli", "generate scripted-expert demonstrations in simulation"),
     "train": ("isp.train.cli_train", "train a policy on a dataset"),
     "eval": ("isp.train.cli_eval", "evaluate a checkpoint in simulation"),
-    "quickstart": ("isp.train.cli_quickstart", "generate demos, train a tiny ISP policy, evaluate, report"),
+    "quickstart": ("isp.train.cli_quickstart", "generate demos, train a small ISP policy, evaluate, report"),
     "study": ("isp.train.cli_study", "a grid of method x task x demos x seed: train, evaluate, tabulate"),
     "serve": ("isp.serve.cli", "serve a checkpoint to a robot over the network"),
     "convert-delta": ("isp.sim.cli_convert", "convert a delta-action robomimic/MimicGen file to absolute actions by replaying its states"),

@@ -1,17 +1,23 @@
-"""``isp quickstart``: demos -> a tiny ISP policy trained on the CPU -> evaluation -> report.
+"""``isp quickstart``: demos -> a small ISP policy trained on the CPU -> evaluation -> report.
 
 Nothing is downloaded: the scripted expert of the ``lift`` task writes 50 demonstrations
-(seeds 0-49, 48x48 eye-in-hand images, used whole: no random crop), ISP-SO(2)
+(seeds 0-49, 96x96 eye-in-hand images of which the policy sees the centre 48x48: the cube twice as
+large as in a 48 px frame, at the cost of a 94 degree instead of a 130 degree view), ISP-SO(2)
 (``isp_so2``, preset ``small``: the full ISP network at CPU widths, predicting the clean chunk
-relative to the current pose from the last image and two steps of proprioception; with 8 group
-elements it is cheaper to train than ISP-SO(3), which has 60) trains for 1,250 steps (``--steps``;
-``--minutes``, default 9, caps the training time on a slow machine) without the rotation
-augmentation (a CPU budget is spent on fitting the demos), and the EMA policy is evaluated on 50
-held-out seeded episodes of 120 steps (seeds 100000-100049) in 2 simulator workers. Each stage prints
-what it does and how long it took. A step budget rather than a time budget: in development runs a
-longer run scored lower in closed loop (training seed 1: 54% after 1,250 steps, 30% after 2,900;
-seed 2: 40% and 28% after 2,340), so a faster machine must not train longer; the step count also
-makes the run the same on every machine. On an idle 2-core machine it takes about 7 minutes.
+relative to the current pose; with 8 group elements it is cheaper to train than ISP-SO(3), which
+has 60) trains for 1,250 steps (``--steps``; ``--minutes``, default 9, caps the training time on a
+slow machine) without the rotation augmentation (a CPU budget is spent on fitting the demos), from
+the last image and gripper state alone: the encoder does not see where the hand is
+(``policy.observed_position=none``), because in these demos the hand's position a few steps in tells
+where the cube is and a policy that learns that shortcut never learns to find the cube in the image.
+The C8 CNN has two poolings instead of three (a 9x9 map onto the 400-point nside-8 hemisphere, at
+the paper's lmax 6) and a per-field GroupNorm before each ReLU (``policy.encoder_field_norm``):
+without it the 2-field CNN's scale at initialisation differs by 1000x between training seeds and
+whole fields are dead, which made the outcome a coin flip of the seed. The EMA policy is evaluated on 50 held-out seeded episodes of the task's horizon (400 steps, so a
+missed grasp can be retried; seeds 100000-100049) in 2 simulator workers. Each stage prints what it
+does and how long it took. A step budget rather than a time budget makes the run the same on every
+machine (in development runs longer training did not score higher). On an idle 2-core machine it
+takes about 13 minutes.
 
 Layout: ``OUT/data/lift_<N>demos.hdf5`` and the run directory ``OUT/run`` (see ``isp train``).
 Re-running with the same ``--out`` reuses the demos and refuses to overwrite the run.
@@ -28,7 +34,8 @@ from isp.errors import ConfigError
 TASK = "lift"
 POLICY = "isp_so2"
 PRESET = "small"
-IMAGE_SIZE = 48
+IMAGE_SIZE = 96  # rendered; the policy sees the centre CROP x CROP
+CROP = 48
 STEPS = 1250
 
 
@@ -45,7 +52,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def quickstart_overrides(minutes: float, episodes: int, workers: int, steps: int = STEPS) -> dict[str, str]:
     """The CPU run: ``steps`` optimiser steps (at most ``minutes``), constant lr after a short warm-up,
-    no rotation augmentation, evaluation only at the end, 8 DDIM steps per prediction."""
+    no rotation augmentation, the centre 48x48 of the 96 px frames, one observation step without the
+    hand's position, a 9x9 encoder map onto a 400-point hemisphere at lmax 6 with a per-field norm in
+    the CNN, evaluation only at the end over the task's horizon, 8 DDIM steps per prediction."""
+    from isp.sim.tasks import task_spec
+
     return {
         "train.max_steps": str(steps),
         "train.batch_size": "32",
@@ -60,12 +71,23 @@ def quickstart_overrides(minutes: float, episodes: int, workers: int, steps: int
         "train.n_eval_episodes": str(episodes),
         "train.eval_workers": str(workers),
         "train.eval_videos": "2",
-        "train.eval_horizon": "120",
+        "train.eval_horizon": str(task_spec(TASK).horizon),
         "train.log_every": "5",
         "train.action_error_every": "2",  # the report's action-error curve (about 5 s a point)
         "data.val_fraction": "0.1",
         "data.rotation_augmentation": "false",
+        "data.camera_crop": str(CROP),
         "policy.num_inference_steps": "8",
+        "policy.n_obs_steps": "1",
+        "policy.observed_position": "none",
+        # a 9x9 encoder map (two poolings, not three) onto the 400-point nside-8 hemisphere at the
+        # paper's band limit, and a per-field GroupNorm in the C8 CNN (without it the 2-field CNN's
+        # activation scale at initialisation differs by 1000x between seeds and whole fields are
+        # dead): 84% and 94% at development seeds 0 and 1 (seeds 300000+), 48% and 74% without the norm
+        "policy.encoder_pools": "2",
+        "policy.sphere_nside": "8",
+        "policy.lmax": "6",
+        "policy.encoder_field_norm": "true",
     }
 
 
@@ -91,7 +113,7 @@ def run(args: argparse.Namespace) -> int:
     timings: list[tuple[str, float]] = []
 
     print(f"[quickstart 1/2] generating {args.demos} scripted-expert demos of {TASK!r} ({IMAGE_SIZE}x{IMAGE_SIZE} "
-          f"eye-in-hand images) in {args.workers} worker(s) -> {dataset}", flush=True)
+          f"eye-in-hand images, the policy sees the centre {CROP}x{CROP}) in {args.workers} worker(s) -> {dataset}", flush=True)
     t = time.perf_counter()
     summary = generate(TASK, args.demos, dataset, workers=args.workers, image_size=IMAGE_SIZE)
     timings.append(("demos", time.perf_counter() - t))
