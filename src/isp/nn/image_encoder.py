@@ -23,7 +23,8 @@ up to floating-point summation order. 45-degree turns are only approximate (a pi
 
 Biases are one per regular field (constant over its 8 channels). ReLU and max-pooling act pointwise,
 which keeps regular fields equivariant; so does any other pointwise nonlinearity (``activation="elu"``:
-``x`` for x > 0, ``exp(x) - 1`` below, whose gradient never vanishes, so no field or output can die). The published encoder has no normalisation layers;
+``x`` for x > 0, ``exp(x) - 1`` below, whose gradient never vanishes, so no field or output can
+die). The published encoder has no normalisation layers;
 ``field_norm=True`` adds a :class:`FieldNorm` (GroupNorm with one group per field) before every ReLU
 of the trunk and before the invariant head, which keeps narrow encoders alive (see :class:`FieldNorm`).
 
