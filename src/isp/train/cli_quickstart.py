@@ -13,11 +13,12 @@ where the cube is and a policy that learns that shortcut never learns to find th
 The C8 CNN has two poolings instead of three (a 9x9 map onto the 400-point nside-8 hemisphere, at
 the paper's lmax 6) and a per-field GroupNorm before each ReLU (``policy.encoder_field_norm``):
 without it the 2-field CNN's scale at initialisation differs by 1000x between training seeds and
-whole fields are dead, which made the outcome a coin flip of the seed. The EMA policy is evaluated on 50 held-out seeded episodes of the task's horizon (400 steps, so a
-missed grasp can be retried; seeds 100000-100049) in 2 simulator workers. Each stage prints what it
+whole fields are dead, which made the outcome a coin flip of the seed. The EMA policy is evaluated
+on 50 held-out seeded episodes of the task's horizon (400 steps, so a missed grasp can be retried;
+seeds 100000-100049) in 2 simulator workers. Each stage prints what it
 does and how long it took. A step budget rather than a time budget makes the run the same on every
 machine (in development runs longer training did not score higher). On an idle 2-core machine it
-takes about 13 minutes.
+takes 8-11 minutes (README, "Quick start").
 
 Layout: ``OUT/data/lift_<N>demos.hdf5`` and the run directory ``OUT/run`` (see ``isp train``).
 Re-running with the same ``--out`` reuses the demos and refuses to overwrite the run.
