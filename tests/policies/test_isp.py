@@ -214,13 +214,15 @@ def generated_order(H: torch.Tensor, generators: tuple[int, ...]) -> int:
     return len(reached)
 
 
+@pytest.mark.parametrize("preset", ["light", "cpu"])
 @pytest.mark.parametrize("name,generators", [("isp_so3", (1, 13)), ("isp_so2", (1,))], ids=["isp_so3", "isp_so2"])
-def test_light_preset_is_exactly_H_equivariant(name, generators):
-    """The ``light`` preset at its own sizes (76 px, lmax 6, |S| = |H|), in float64, for elements that
+def test_light_and_cpu_presets_are_exactly_H_equivariant(name, generators, preset):
+    """The ``light`` preset (76 px, lmax 6, |S| = |H|) and the ``cpu`` one (48 px, field norm, one
+    step without the hand's position, lmax 6) at their own sizes, in float64, for elements that
     generate H (checked): exactness for them gives it for their products, i.e. all of H, at a
     thirtieth of the cost of all 60 elements of I60 (about 1 s each on 2 cores)."""
     torch.manual_seed(0)
-    policy = isp.make_policy(name, "light").double().eval()
+    policy = isp.make_policy(name, preset).double().eval()
     H = policy.symmetry_group()
     assert generated_order(H, generators) == len(H)
     errors = relative_errors(policy, H[list(generators)], torch.Generator().manual_seed(12))

@@ -50,6 +50,12 @@ _TINY: dict[str, Any] = {
 }
 
 
+# CPU-scale learning: tiny's sizes, whole 48 px frames (no crop, as isp_so2 small), the clean chunk as
+# the target (on 5 lift demos, 1,500 steps: open-loop position error 52 mm -> 10 mm, gripper sign
+# 73% -> 99%)
+_SMALL: dict[str, Any] = {**_TINY, "image_shape": (3, 48, 48), "prediction_type": "sample"}
+
+
 @dataclasses.dataclass
 class DiffusionPolicyConfig(DiffusionConfig):
     """Diffusion Policy sizes (defaults: the U-Net of the paper's comparison, 256/512/1024).
@@ -67,9 +73,9 @@ class DiffusionPolicyConfig(DiffusionConfig):
         "large": {"down_dims": (512, 1024, 2048)},
         "delta": {"action_frame": "gripper"},  # the paper's Appendix G row: chunks relative to the gripper
         "tiny": _TINY,
-        # CPU-scale learning: tiny's sizes, whole 48 px frames (no crop, as isp_so2 small), the clean chunk as the target (on 5
-        # lift demos, 1,500 steps: open-loop position error 52 mm -> 10 mm, gripper sign 73% -> 99%)
-        "small": {**_TINY, "image_shape": (3, 48, 48), "prediction_type": "sample"},
+        "small": _SMALL,
+        # isp_so2/isp_so3 "cpu"'s observation: one step without the hand's position, 8 DDIM steps
+        "cpu": {**_SMALL, "n_obs_steps": 1, "observed_position": "none", "num_inference_steps": 8},
     }
 
     resnet_width: int = 64

@@ -141,6 +141,25 @@ _SMALL: dict[str, Any] = {
     "image_history": False,
 }
 
+#: the quick start's policy, the setting that succeeds at CPU scale (README, "Why the training seed
+#: decided, and the fix"): small, seeing one observation step without the hand's position (in the
+#: lift demos the hand's position a few steps in tells where the cube is, a shortcut past the
+#: image), a 9x9 encoder map (two poolings of a 48 px input, e.g. the centre of 96 px frames with
+#: ``data.camera_crop=48``) onto the 400-point nside-8 hemisphere at the paper's lmax 6, a per-field
+#: GroupNorm in the C8 CNN (without it the 2-field CNN's scale at initialisation differs by 1000x
+#: between seeds) and 8 DDIM steps. Lift, 50 demos, 1,250 steps, seeds 300000+: 84% and 94% at
+#: training seeds 0 and 1, against 48% and 74% without the norm. Exactly H-equivariant.
+_CPU: dict[str, Any] = {
+    **_SMALL,
+    "n_obs_steps": 1,
+    "observed_position": "none",
+    "encoder_pools": 2,
+    "sphere_nside": 8,
+    "lmax": 6,
+    "encoder_field_norm": True,
+    "num_inference_steps": 8,
+}
+
 #: the paper's ISP at under a third of its training compute: the same 76 px images of both
 #: observation steps, C8 CNN (no field norm), lmax 6, S = H (60 elements for I60) and sphere, SO(3)
 #: and embedding widths; only the two parts that hold the FLOPs are narrower. Training forward +
@@ -173,7 +192,7 @@ ABLATIONS: dict[str, dict[str, Any]] = {
     "no_equivariant_unet": {"equivariant_unet": False},
     "delta": {"rotation_correction": False, "action_frame": "gripper"},
 }
-_PRESETS: dict[str, dict[str, Any]] = {"tiny": _TINY, "small": _SMALL, "light": _LIGHT, **ABLATIONS}
+_PRESETS: dict[str, dict[str, Any]] = {"tiny": _TINY, "small": _SMALL, "cpu": _CPU, "light": _LIGHT, **ABLATIONS}
 
 
 @dataclasses.dataclass
@@ -292,7 +311,8 @@ class IspConfig(DiffusionConfig):
 class IspSO3Config(IspConfig):
     """ISP-SO(3): H = I60, two observation steps."""
 
-    presets: ClassVar[dict[str, dict[str, Any]]] = _PRESETS
+    # at lmax 6 (455 SO(3) coefficients) 10 or 12 I60-orbits are rank-deficient, 15 (900 points) are not
+    presets: ClassVar[dict[str, dict[str, Any]]] = {**_PRESETS, "cpu": {**_CPU, "activation_grid_points": 900}}
     group: str = "I60"
     n_obs_steps: int = 2
 

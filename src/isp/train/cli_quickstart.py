@@ -3,15 +3,15 @@
 Nothing is downloaded: the scripted expert of the ``lift`` task writes 50 demonstrations
 (seeds 0-49, 96x96 eye-in-hand images of which the policy sees the centre 48x48: the cube twice as
 large as in a 48 px frame, at the cost of a 94 degree instead of a 130 degree view), ISP-SO(2)
-(``isp_so2``, preset ``small``: the full ISP network at CPU widths, predicting the clean chunk
+(``isp_so2``, preset ``cpu``: the full ISP network at CPU widths, predicting the clean chunk
 relative to the current pose; with 8 group elements it is cheaper to train than ISP-SO(3), which
 has 60) trains for 1,250 steps (``--steps``; ``--minutes``, default 9, caps the training time on a
 slow machine) without the rotation augmentation (a CPU budget is spent on fitting the demos), from
 the last image and gripper state alone: the encoder does not see where the hand is
-(``policy.observed_position=none``), because in these demos the hand's position a few steps in tells
+(``observed_position="none"``), because in these demos the hand's position a few steps in tells
 where the cube is and a policy that learns that shortcut never learns to find the cube in the image.
 The C8 CNN has two poolings instead of three (a 9x9 map onto the 400-point nside-8 hemisphere, at
-the paper's lmax 6) and a per-field GroupNorm before each ReLU (``policy.encoder_field_norm``):
+the paper's lmax 6) and a per-field GroupNorm before each ReLU (``encoder_field_norm``):
 without it the 2-field CNN's scale at initialisation differs by 1000x between training seeds and
 whole fields are dead, which made the outcome a coin flip of the seed. The EMA policy is evaluated
 on 50 held-out seeded episodes of the task's horizon (400 steps, so a missed grasp can be retried;
@@ -34,7 +34,7 @@ from isp.errors import ConfigError
 
 TASK = "lift"
 POLICY = "isp_so2"
-PRESET = "small"
+PRESET = "cpu"
 IMAGE_SIZE = 96  # rendered; the policy sees the centre CROP x CROP
 CROP = 48
 STEPS = 1250
@@ -52,10 +52,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def quickstart_overrides(minutes: float, episodes: int, workers: int, steps: int = STEPS) -> dict[str, str]:
-    """The CPU run: ``steps`` optimiser steps (at most ``minutes``), constant lr after a short warm-up,
-    no rotation augmentation, the centre 48x48 of the 96 px frames, one observation step without the
-    hand's position, a 9x9 encoder map onto a 400-point hemisphere at lmax 6 with a per-field norm in
-    the CNN, evaluation only at the end over the task's horizon, 8 DDIM steps per prediction."""
+    """The CPU run of the ``cpu`` preset: ``steps`` optimiser steps (at most ``minutes``), constant lr
+    after a short warm-up, no rotation augmentation, the centre 48x48 of the 96 px frames, evaluation
+    only at the end over the task's horizon."""
     from isp.sim.tasks import task_spec
 
     return {
@@ -78,17 +77,6 @@ def quickstart_overrides(minutes: float, episodes: int, workers: int, steps: int
         "data.val_fraction": "0.1",
         "data.rotation_augmentation": "false",
         "data.camera_crop": str(CROP),
-        "policy.num_inference_steps": "8",
-        "policy.n_obs_steps": "1",
-        "policy.observed_position": "none",
-        # a 9x9 encoder map (two poolings, not three) onto the 400-point nside-8 hemisphere at the
-        # paper's band limit, and a per-field GroupNorm in the C8 CNN (without it the 2-field CNN's
-        # activation scale at initialisation differs by 1000x between seeds and whole fields are
-        # dead): 84% and 94% at development seeds 0 and 1 (seeds 300000+), 48% and 74% without the norm
-        "policy.encoder_pools": "2",
-        "policy.sphere_nside": "8",
-        "policy.lmax": "6",
-        "policy.encoder_field_norm": "true",
     }
 
 
