@@ -50,6 +50,8 @@ def test_study_runs_stops_and_continues(tmp_path):
     first = {c.name: read_metrics(out / "cells" / c.name) for c in cells(SPEC)[:2]}
     assert all((out / "cells" / name / CELL_DONE).is_file() for name in first)
     assert "cell 1/4 lift-2d-diffusion_policy-small-s0: training; 3 more to run after it" in messages[0]
+    partial = (out / "results.md").read_text()  # the table so far: the two finished cells
+    assert "lift 2 demos" in partial and "lift 3 demos" not in partial
 
     messages.clear()
     results = run_study(SPEC, out, echo=messages.append)

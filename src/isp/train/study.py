@@ -295,7 +295,7 @@ def _train_cell(spec: StudySpec, cell: Cell, dataset: Path, run_dir: Path) -> No
 
 def run_study(spec: StudySpec, out: str | Path, echo: Callable[[str], None] = print) -> list[dict[str, Any]]:
     """Run (or continue) the study in ``out``; returns the records of all cells and writes the
-    results, the table and the plots (:mod:`isp.train.study_report`)."""
+    results, the table and the plots (:mod:`isp.train.study_report`) after every cell."""
     from isp.sim.generate import generate
     from isp.train.study_report import write_study_report
 
@@ -328,7 +328,7 @@ def run_study(spec: StudySpec, out: str | Path, echo: Callable[[str], None] = pr
             spec, run_dir, record, lambda message: echo(f"[study] cell {index}/{len(grid)} {cell.name}: {message}"))
         results.append(record)
         atomic_write_text(out / RESULTS, "".join(json.dumps(r) + "\n" for r in results))
-    write_study_report(out, results)
+        write_study_report(out, results)  # a stopped study's table holds the cells finished so far
     echo(f"[study] {len(grid)} cells done: {out / 'results.md'}")
     return results
 
