@@ -74,8 +74,11 @@ class DiffusionPolicyConfig(DiffusionConfig):
         "delta": {"action_frame": "gripper"},  # the paper's Appendix G row: chunks relative to the gripper
         "tiny": _TINY,
         "small": _SMALL,
-        # isp_so2/isp_so3 "cpu"'s observation: one step without the hand's position, 8 DDIM steps
-        "cpu": {**_SMALL, "n_obs_steps": 1, "observed_position": "none", "num_inference_steps": 8},
+        # isp_so2/isp_so3 "cpu"'s observation and actions: one step without the hand's position, the
+        # chunk relative to the current pose (absolute targets cannot be told without the position:
+        # 26% and 36% on lift, val position error 45 mm, training seeds 0 and 1), 8 DDIM steps
+        "cpu": {**_SMALL, "n_obs_steps": 1, "observed_position": "none", "action_frame": "eef_offset",
+                "num_inference_steps": 8},
     }
 
     resnet_width: int = 64
