@@ -114,6 +114,16 @@ def test_presets_and_defaults():
     assert equidiff.group_order == 8 and equidiff.down_dims == (512, 1024, 2048)
 
 
+def test_the_cpu_presets_see_and_act_alike():
+    """The study compares DP with ISP at their ``cpu`` presets: same observation, action frame,
+    input size, target and sampler, so only the networks differ."""
+    keys = ("n_obs_steps", "observed_position", "action_frame", "image_shape", "prediction_type",
+            "num_inference_steps", "horizon", "n_action_steps")
+    configs = [isp.make_policy(name, "cpu").config for name in ("diffusion_policy", "isp_so2", "isp_so3")]
+    assert len({tuple(getattr(c, k) for k in keys) for c in configs}) == 1, [
+        {k: getattr(c, k) for k in keys} for c in configs]
+
+
 def _relative_error(policy, obs, noisy, k, g):
     out = policy.denoise(obs, noisy, k)
     moved = policy.denoise(rotate_observation(obs, g), rotate_action(noisy, g), k)

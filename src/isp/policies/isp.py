@@ -123,8 +123,8 @@ _TINY: dict[str, Any] = {
 #: scale"), for one more proprioception step per sample. Most of the 2-field encoder's fields are
 #: dead or linear on lift images at initialisation (``benchmarks/activation_stats.py``);
 #: ``encoder_field_norm=true`` fixes that, but it is off here: with it the quick start's seed 0
-#: scored 20% instead of 76%. The quick start now turns it on, with the hand's position hidden, 96 px
-#: frames seen through their centre 48x48 and a 9x9 map at lmax 6 (``isp.train.cli_quickstart``),
+#: scored 20% instead of 76%. The ``cpu`` preset below turns it on, with the hand's position hidden
+#: and a 9x9 map at lmax 6 (the quick start's, on 96 px frames seen through their centre 48x48),
 #: where it took training seed 0 from a 600-step plateau and 48% to 84% (seeds 300000+).
 _SMALL: dict[str, Any] = {
     **_TINY,
