@@ -66,6 +66,10 @@ BETA_SCHEDULES = ("squaredcos_cap_v2", "linear", "scaled_linear")
 PREDICTION_TYPES = ("epsilon", "sample")
 #: what the observation encoder sees of the hand's positions (``DiffusionConfig.observed_position``)
 OBSERVED_POSITIONS = ("absolute", "motion", "none")
+#: what every ``cpu`` preset sees and predicts (so a study compares networks, not inputs): one
+#: observation step without the hand's position, the chunk relative to the current pose, 8 DDIM steps
+CPU_OBSERVATION: dict[str, object] = {"n_obs_steps": 1, "observed_position": "none", "action_frame": "eef_offset",
+                                      "num_inference_steps": 8}
 
 
 @dataclasses.dataclass

@@ -19,7 +19,7 @@ from isp.geometry.actions import ACTION_DIM
 from isp.geometry.rotations import matrix_to_rot6d, quat_to_matrix
 from isp.nn.resnet import ResNetImageEncoder
 from isp.policies.base import register_policy
-from isp.policies.diffusion import DiffusionConfig, DiffusionPolicyBase
+from isp.policies.diffusion import CPU_OBSERVATION, DiffusionConfig, DiffusionPolicyBase
 
 PROPRIO_DIM = 11
 
@@ -77,8 +77,7 @@ class DiffusionPolicyConfig(DiffusionConfig):
         # isp_so2/isp_so3 "cpu"'s observation and actions: one step without the hand's position, the
         # chunk relative to the current pose (absolute targets cannot be told without the position:
         # 26% and 36% on lift, val position error 45 mm, training seeds 0 and 1), 8 DDIM steps
-        "cpu": {**_SMALL, "n_obs_steps": 1, "observed_position": "none", "action_frame": "eef_offset",
-                "num_inference_steps": 8},
+        "cpu": {**_SMALL, **CPU_OBSERVATION},
     }
 
     resnet_width: int = 64

@@ -89,7 +89,7 @@ from isp.nn.sphere import (
 )
 from isp.nn.spherical_conv import ACTIVATIONS, S2Conv, SO3Activation, SO3Conv
 from isp.policies.base import register_policy
-from isp.policies.diffusion import DiffusionConfig, DiffusionPolicyBase
+from isp.policies.diffusion import CPU_OBSERVATION, DiffusionConfig, DiffusionPolicyBase
 
 _TINY: dict[str, Any] = {
     "image_shape": (3, 44, 44),
@@ -151,13 +151,11 @@ _SMALL: dict[str, Any] = {
 #: training seeds 0 and 1, against 48% and 74% without the norm. Exactly H-equivariant.
 _CPU: dict[str, Any] = {
     **_SMALL,
-    "n_obs_steps": 1,
-    "observed_position": "none",
+    **CPU_OBSERVATION,
     "encoder_pools": 2,
     "sphere_nside": 8,
     "lmax": 6,
     "encoder_field_norm": True,
-    "num_inference_steps": 8,
 }
 
 #: the paper's ISP at under a third of its training compute: the same 76 px images of both
