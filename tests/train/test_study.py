@@ -84,23 +84,29 @@ def test_study_runs_stops_and_continues(tmp_path):
 def test_table_reports_mean_and_spread_over_seeds():
     results = [
         {"method": "a", "task": "lift", "demos": 10, "best_success": s, "wall_s": 60.0} for s in (0.5, 0.7, 0.9)
-    ] + [{"method": "b", "task": "lift", "demos": 10, "best_success": 0.2, "wall_s": 120.0}]
-    rows = {r["method"]: r for r in summarize(results)}
-    assert rows["a"]["mean"] == pytest.approx(0.7) and rows["a"]["spread"] == pytest.approx(0.2)
-    assert rows["b"]["seeds"] == 1 and rows["b"]["spread"] == 0.0
-    table = format_table(list(rows.values()))
-    assert "| a | 70 ± 20 (3) | 70.0 | 1.0 min |" in table
-    assert "| b | 20 ± 0 (1) | 20.0 | 2.0 min |" in table
+    ] + [{"method": "b", "task": "lift", "demos": 10, "best_success": 0.2, "wall_s": 120.0},
+         {"method": "a", "task": "stack_d1", "demos": 10, "best_success": 0.0, "wall_s": 180.0}]
+    rows = {(r["method"], r["task"]): r for r in summarize(results)}
+    assert rows["a", "lift"]["mean"] == pytest.approx(0.7) and rows["a", "lift"]["spread"] == pytest.approx(0.2)
+    assert rows["b", "lift"]["seeds"] == 1 and rows["b", "lift"]["spread"] == 0.0
+    table = format_table(summarize(results))
+    # the mean leaves out stack_d1, which b has no result in; the wall time is over all of a's cells
+    assert "| method | lift 10 demos | stack_d1 10 demos | mean over shared columns | wall time per cell |" in table
+    assert "| a | 70 ± 20 (3) | 0 ± 0 (1) | 70.0 | 2.0 min |" in table
+    assert "| b | 20 ± 0 (1) | - | 20.0 | 2.0 min |" in table
 
 
 def test_table_has_a_column_per_frame_rotation():
     results = [{"method": "a", "task": "lift", "demos": 10, "best_success": s, "wall_s": 60.0,
                 "frame_rotation_success": {"z:45": r, "x:90,y:90": 0.1}} for s, r in ((0.5, 0.4), (0.9, 0.6), (0.7, None))]
+    results.append({"method": "a", "task": "lift", "demos": 20, "best_success": 0.3, "wall_s": 60.0,
+                    "frame_rotation_success": {"z:45": None, "x:90,y:90": None}})  # not evaluated rotated (yet)
     rows = summarize(results)
     assert rows[0]["rotations"]["z:45"] == {"seeds": 2, "mean": pytest.approx(0.5), "spread": pytest.approx(0.1414, abs=1e-4)}
     table = format_table(rows)
-    assert "| method | lift 10 demos | lift 10 demos, frame z:45 | lift 10 demos, frame x:90,y:90 | mean over unrotated columns |" in table
-    assert "| a | 70 ± 20 (3) | 50 ± 14 (2) | 10 ± 0 (3) | 70.0 | 1.0 min |" in table
+    assert ("| method | lift 10 demos | lift 10 demos, frame z:45 | lift 10 demos, frame x:90,y:90 | lift 20 demos | "
+            "mean over shared unrotated columns |") in table
+    assert "| a | 70 ± 20 (3) | 50 ± 14 (2) | 10 ± 0 (3) | 30 ± 0 (1) | 50.0 | 1.0 min |" in table
 
 
 def test_frame_rotations_are_checked_when_the_spec_is_built():

@@ -55,13 +55,20 @@ def _entry(stats: dict[str, Any] | None) -> str:
 
 def format_table(rows: list[dict[str, Any]]) -> str:
     """Markdown: methods down, (task, demos) across, each followed by its frame-rotation columns;
-    ``mean ± spread (n)`` in percent. The mean over columns is over the unrotated ones."""
+    ``mean ± spread (n)`` in percent (rotation columns only where some cell was evaluated in that
+    frame). A method's mean is over the unrotated columns that every
+    method has a result in, so a partial study compares its methods on the same columns."""
     columns = sorted({(r["task"], r["demos"]) for r in rows}, key=lambda c: (c[0], c[1]))
     specs = list(dict.fromkeys(spec for r in rows for spec in r["rotations"]))
     methods = list(dict.fromkeys(r["method"] for r in rows))
     index = {(r["method"], r["task"], r["demos"]): r for r in rows}
-    headers = [f"{t} {d} demos" + suffix for t, d in columns for suffix in ["", *(f", frame {s}" for s in specs)]]
-    mean_header = "mean over unrotated columns" if specs else "mean over columns"
+    # a column's rotations: those evaluated for some cell of it
+    rotated = {c: [s for s in specs if any(index.get((m, *c), {}).get("rotations", {}).get(s, {}).get("mean")
+                                           is not None for m in methods)] for c in columns}
+    headers = [f"{t} {d} demos" + suffix for t, d in columns
+               for suffix in ["", *(f", frame {s}" for s in rotated[t, d])]]
+    shared = [c for c in columns if all(index.get((m, *c), {}).get("mean") is not None for m in methods)]
+    mean_header = "mean over shared unrotated columns" if specs else "mean over shared columns"
     lines = ["| method | " + " | ".join(headers) + f" | {mean_header} | wall time per cell |",
              "|---|" + "---|" * (len(headers) + 2)]
     for method in methods:
@@ -69,10 +76,11 @@ def format_table(rows: list[dict[str, Any]]) -> str:
         for column in columns:
             row = index.get((method, *column))
             cells.append(_entry(row))
-            cells.extend(_entry(None if row is None else row["rotations"][spec]) for spec in specs)
+            cells.extend(_entry(None if row is None else row["rotations"][spec]) for spec in rotated[column])
             if row is not None and row["mean"] is not None:
-                means.append(row["mean"])
                 walls.append(row["wall_s"])
+                if column in shared:
+                    means.append(row["mean"])
         overall = f"{100 * statistics.fmean(means):.1f}" if means else "-"
         wall = f"{statistics.fmean(walls) / 60:.1f} min" if walls else "-"
         lines.append(f"| {method} | " + " | ".join(cells) + f" | {overall} | {wall} |")
@@ -134,7 +142,8 @@ def write_study_report(out: Path, results: list[dict[str, Any]]) -> None:
     rotated = ("\n\nA column \"frame SPEC\": the cells' best checkpoints on the same episodes with the robot's world "
                "frame rotated by SPEC (`isp eval --frame-rotation SPEC`)." if any(r["rotations"] for r in rows) else "")
     text = ("# Study results\n\nMax-over-training success on the fixed evaluation seeds, mean ± spread over "
-            "training seeds (number of seeds), in percent." + rotated + "\n\n" + format_table(rows))
+            "training seeds (number of seeds), in percent. A method's mean is over the columns that every method "
+            "has a result in; the wall time is over all its cells." + rotated + "\n\n" + format_table(rows))
     atomic_write_text(Path(out) / "results.md", text)
     if any(r["mean"] is not None for r in rows):  # cells without evaluations have nothing to plot
         _plot_vs_demos(rows, Path(out) / "success_vs_demos.png")
