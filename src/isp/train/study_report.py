@@ -101,7 +101,9 @@ def _per_task_figure(tasks: list[str], draw: Callable[[Any, str], str], xlabel: 
         ax.set_ylim(-0.03, 1.03)
         ax.grid(alpha=0.3)
     axes[0][0].set_ylabel(ylabel)
-    axes[0][-1].legend(fontsize=7)
+    # every method in the legend, also one that has no result in the last panel
+    labelled = {label: handle for ax in axes[0] for handle, label in zip(*ax.get_legend_handles_labels())}
+    axes[0][-1].legend(labelled.values(), labelled.keys(), fontsize=7)
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
