@@ -56,8 +56,8 @@ def _entry(stats: dict[str, Any] | None) -> str:
 def format_table(rows: list[dict[str, Any]]) -> str:
     """Markdown: methods down, (task, demos) across, each followed by its frame-rotation columns;
     ``mean ± spread (n)`` in percent (rotation columns only where some cell was evaluated in that
-    frame). A method's mean is over the unrotated columns that every
-    method has a result in, so a partial study compares its methods on the same columns."""
+    frame). A method's mean is over the unrotated columns that every method has a result in, so a
+    partial study compares its methods on the same columns; its wall time is over all its columns."""
     columns = sorted({(r["task"], r["demos"]) for r in rows}, key=lambda c: (c[0], c[1]))
     specs = list(dict.fromkeys(spec for r in rows for spec in r["rotations"]))
     methods = list(dict.fromkeys(r["method"] for r in rows))
@@ -145,7 +145,7 @@ def write_study_report(out: Path, results: list[dict[str, Any]]) -> None:
                "frame rotated by SPEC (`isp eval --frame-rotation SPEC`)." if any(r["rotations"] for r in rows) else "")
     text = ("# Study results\n\nMax-over-training success on the fixed evaluation seeds, mean ± spread over "
             "training seeds (number of seeds), in percent. A method's mean is over the columns that every method "
-            "has a result in; the wall time is over all its cells." + rotated + "\n\n" + format_table(rows))
+            "has a result in; the wall time per cell is over all its columns." + rotated + "\n\n" + format_table(rows))
     atomic_write_text(Path(out) / "results.md", text)
     if any(r["mean"] is not None for r in rows):  # cells without evaluations have nothing to plot
         _plot_vs_demos(rows, Path(out) / "success_vs_demos.png")
