@@ -62,12 +62,16 @@ def format_table(rows: list[dict[str, Any]]) -> str:
     specs = list(dict.fromkeys(spec for r in rows for spec in r["rotations"]))
     methods = list(dict.fromkeys(r["method"] for r in rows))
     index = {(r["method"], r["task"], r["demos"]): r for r in rows}
-    # a column's rotations: those evaluated for some cell of it
-    rotated = {c: [s for s in specs if any(index.get((m, *c), {}).get("rotations", {}).get(s, {}).get("mean")
-                                           is not None for m in methods)] for c in columns}
+
+    def has_mean(method: str, column: tuple[str, int], spec: str | None = None) -> bool:
+        row = index.get((method, *column))
+        return row is not None and (row if spec is None else row["rotations"][spec])["mean"] is not None
+
+    # a column's rotations: those evaluated for some cell of it; the shared columns: a result for every method
+    rotated = {c: [s for s in specs if any(has_mean(m, c, s) for m in methods)] for c in columns}
+    shared = [c for c in columns if all(has_mean(m, c) for m in methods)]
     headers = [f"{t} {d} demos" + suffix for t, d in columns
                for suffix in ["", *(f", frame {s}" for s in rotated[t, d])]]
-    shared = [c for c in columns if all(index.get((m, *c), {}).get("mean") is not None for m in methods)]
     mean_header = "mean over shared unrotated columns" if specs else "mean over shared columns"
     lines = ["| method | " + " | ".join(headers) + f" | {mean_header} | wall time per cell |",
              "|---|" + "---|" * (len(headers) + 2)]
@@ -77,7 +81,7 @@ def format_table(rows: list[dict[str, Any]]) -> str:
             row = index.get((method, *column))
             cells.append(_entry(row))
             cells.extend(_entry(None if row is None else row["rotations"][spec]) for spec in rotated[column])
-            if row is not None and row["mean"] is not None:
+            if has_mean(method, column):
                 walls.append(row["wall_s"])
                 if column in shared:
                     means.append(row["mean"])
