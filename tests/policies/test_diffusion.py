@@ -280,3 +280,20 @@ def test_eef_offset_frame_subtracts_the_current_pose_and_commutes_with_world_rot
     g = random_rotations(1, generator).double().view(1, 1, 3, 3)
     moved = policy.action_to_model(rotate_observation(obs, g), rotate_action(action, g))
     assert torch.allclose(moved, rotate_action(model, g), atol=1e-13)
+
+
+def test_the_equivariant_clip_commutes_with_rotations_where_a_box_clamp_does_not(generator):
+    """clip_action_norms(g a) = g clip_action_norms(a) for chunks far outside [-1, 1], leaves a chunk inside
+    the box unchanged, and a box clamp fails the same check (so the check can fail)."""
+    from isp.geometry.actions import clip_action_norms, rotate_action
+
+    a = 3 * torch.randn(4, 16, 10, generator=generator, dtype=torch.float64)
+    g = random_rotations(4, generator).double().view(4, 1, 3, 3)
+    clipped = clip_action_norms(a)
+    torch.testing.assert_close(clip_action_norms(rotate_action(a, g)), rotate_action(clipped, g), rtol=0, atol=1e-12)
+    assert clipped[..., :9].unflatten(-1, (3, 3)).norm(dim=-1).max() <= 3 ** 0.5 + 1e-12
+    assert clipped[..., 9].abs().max() <= 1 and torch.equal(clipped[..., 9], a[..., 9].clamp(-1, 1))
+    inside = 2 * torch.rand(4, 16, 10, generator=generator, dtype=torch.float64) - 1
+    assert torch.equal(clip_action_norms(inside), inside)
+    box = (rotate_action(a, g).clamp(-1, 1) - rotate_action(a.clamp(-1, 1), g)).abs().max()
+    assert box > 0.1, box

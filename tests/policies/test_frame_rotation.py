@@ -28,6 +28,7 @@ from isp.policies.frame_rotation import (
     rotate_frame,
     rotation_file_name,
 )
+from isp.sim.agents import ActionRecorder
 from isp.sim.evaluate import run_episode
 from isp.sim.env import make_env
 
@@ -92,24 +93,6 @@ class FixedNoiseAgent(PolicyAgent):
         return action[0].double().numpy()
 
 
-class Recorder:
-    """Records the actions an agent hands to the simulator."""
-
-    def __init__(self, agent):
-        self.agent, self.actions = agent, []
-
-    def reset(self) -> None:
-        self.agent.reset()
-
-    def observe(self, frame) -> None:
-        self.agent.observe(frame)
-
-    def act(self, frame):
-        chunk = self.agent.act(frame)
-        self.actions.append(np.asarray(chunk))
-        return chunk
-
-
 STEPS = 16  # two chunks of 8
 
 
@@ -135,14 +118,14 @@ def test_isp_closed_loop_is_invariant_to_frame_rotations_in_its_group(name, insi
 
     def executed(spec: str | None) -> np.ndarray:
         if spec is None:
-            agent = Recorder(FixedNoiseAgent(policy, noises))
+            agent = ActionRecorder(FixedNoiseAgent(policy, noises))
         else:
             g = parse_frame_rotation(spec)
             rotated = [rotate_action(z, torch.from_numpy(g).float()) for z in noises]  # the noise's law is unchanged
-            agent = Recorder(FrameRotatedAgent(FixedNoiseAgent(policy, rotated), g, center))
+            agent = ActionRecorder(FrameRotatedAgent(FixedNoiseAgent(policy, rotated), g, center))
         result = run_episode(lift_env, agent, seed=3)
         assert result.steps == STEPS
-        return np.concatenate(agent.actions)  # what reached the controller, in the true world frame
+        return np.concatenate(agent.chunks)  # what reached the controller, in the true world frame
 
     g = parse_frame_rotation(inside)
     H = policy.symmetry_group().double().numpy()

@@ -194,6 +194,35 @@ def test_sampling_copies_nothing_to_the_device_per_step():
 
 
 @pytest.mark.parametrize("name", ["isp_so3", "isp_so2"])
+def test_sampling_is_exactly_H_equivariant_where_the_clip_acts(name, monkeypatch):
+    """The whole sampler with its denoiser scaled by 40, so that ``clip_sample`` acts at every step:
+    the chunk sampled from (g O, g z) is g times the one from (O, z) for every g in H. A box clamp
+    (the ablations' and Diffusion Policy's clip) fails this, which the test checks too."""
+    policy = make(name).double().eval()
+    policy.set_sampler("ddim", 4)
+    assert policy.config.clip_sample
+    inner = policy.denoise_with_cond
+    monkeypatch.setattr(policy, "denoise_with_cond", lambda cond, x, t: 40 * inner(cond, x, t))
+    generator = torch.Generator().manual_seed(9)
+    obs = random_obs(policy.config, 1, generator)
+    H = policy.symmetry_group()
+    n = len(H)
+    z = torch.randn(5, 1, policy.config.horizon, 10, generator=generator, dtype=torch.float64)
+    g = H.view(n, 1, 3, 3)
+
+    def gap() -> float:
+        base = policy.sample(obs, noise=z)
+        tiled = {key: value.expand(n, *value.shape[1:]) for key, value in obs.items()}
+        moved = policy.sample(rotate_observation(tiled, g), noise=rotate_action(z.expand(-1, n, -1, -1), g[None]))
+        return float((moved - rotate_action(base.expand(n, -1, -1), g)).abs().max())
+
+    assert float(policy.sample(obs, noise=z)[..., :9].abs().max()) > 1.5  # the clip acted
+    assert gap() <= 1e-9
+    monkeypatch.setattr(policy, "clip_prediction", lambda x0: x0.clamp(-1.0, 1.0))
+    assert gap() > 1e-3
+
+
+@pytest.mark.parametrize("name", ["isp_so3", "isp_so2"])
 def test_eef_offset_frame_keeps_the_symmetry_group(name):
     """Predicting the chunk minus the current pose keeps H (the frame map commutes with g:
     tests/policies/test_diffusion.py), and the denoiser itself is unchanged."""

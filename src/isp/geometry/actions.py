@@ -8,6 +8,8 @@ and leaves the eye-in-hand image and gripper values unchanged.
 
 from __future__ import annotations
 
+import math
+
 import torch
 
 import numpy as np
@@ -74,6 +76,20 @@ def rotate_action(action: torch.Tensor, g: torch.Tensor, center: torch.Tensor | 
     col0 = (g @ action[..., 3:6].unsqueeze(-1)).squeeze(-1)
     col1 = (g @ action[..., 6:9].unsqueeze(-1)).squeeze(-1)
     return torch.cat([position, col0, col1, action[..., GRIPPER]], -1)
+
+
+def clip_action_norms(action: torch.Tensor, radius: float = math.sqrt(3.0)) -> torch.Tensor:
+    """(..., 10) actions with each 3-vector block v (position, R e0, R e1) scaled onto the ball
+    |v| <= radius, v -> v min(1, radius / |v|), and the gripper clamped to [-1, 1].
+
+    The rotation-invariant counterpart of a box clamp to [-1, 1]^10: clip(g a) = g clip(a) for every
+    rotation g (a box clamp mixes in the axes g turns). At radius sqrt(3) the ball holds the box
+    [-1, 1]^3, so a block inside the box is never changed.
+    """
+    blocks = action[..., :9].unflatten(-1, (3, 3))
+    norms = blocks.norm(dim=-1, keepdim=True)
+    scaled = blocks * (radius / norms.clamp_min(radius))
+    return torch.cat([scaled.flatten(-2), action[..., GRIPPER].clamp(-1.0, 1.0)], -1)
 
 
 def rotate_observation(

@@ -12,10 +12,14 @@ Sampling: every scheduler step of DDPM ("fixed_small" variance) and of DDIM (eta
 
     epsilon:  eps = f,  x0 = (x - sqrt(1 - abar_t) eps) / sqrt(abar_t)
     sample:   x0 = f,   eps = (x - sqrt(abar_t) x0) / sqrt(1 - abar_t)
-    x0 <- clip(x0, -1, 1)
+    x0 <- clip(x0)
     x  <- c_x0 x0 + c_x x + c_eps eps + sigma z,      z ~ N(0, I),
 
-with per-step coefficients (c_x0, c_x, c_eps, sigma) that only depend on the schedule. The
+with per-step coefficients (c_x0, c_x, c_eps, sigma) that only depend on the schedule. ``clip``
+(``clip_sample``) is diffusers' box clamp to [-1, 1] for a policy without symmetry and, for one with
+a symmetry group H, its rotation-invariant counterpart (every 3-vector block onto the ball of
+radius sqrt(3), :func:`~isp.geometry.actions.clip_action_norms`): a box clamp does not commute with
+rotations, so wherever it acted an H-equivariant denoiser would sample a chunk that is not. The
 schedules (betas, abar, the inference timesteps) come from diffusers' ``DDPMScheduler`` /
 ``DDIMScheduler``; the coefficients are computed once in float64 from them and cast once per
 (device, dtype) to a cached device copy, and all the noise of a sampling run is drawn in one
@@ -48,13 +52,14 @@ world-frame actions whatever it is:
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import Any
 
 import torch
 from diffusers import DDIMScheduler, DDPMScheduler
 
 from isp.errors import ConfigError
-from isp.geometry.actions import ACTION_DIM, ROT6D, rotate_action
+from isp.geometry.actions import ACTION_DIM, ROT6D, clip_action_norms, rotate_action
 from isp.geometry.rotations import matrix_to_rot6d, quat_to_matrix, rot6d_to_matrix
 from isp.nn.unet1d import ConditionalUnet1D
 from isp.policies.base import Policy
@@ -80,7 +85,8 @@ class DiffusionConfig(PolicyConfig):
         num_train_timesteps: K, the length of the forward (noising) chain.
         beta_schedule: diffusers name of the beta schedule.
         prediction_type: what the network predicts: "epsilon" (the noise) or "sample" (the clean chunk).
-        clip_sample: clip the predicted clean sample x0 to [-1, 1] at every sampling step.
+        clip_sample: clip the predicted clean sample x0 at every sampling step: to [-1, 1], or for
+            an equivariant policy each 3-vector block to the ball of radius sqrt(3) holding that box.
         sampler: "ddim" (deterministic, eta = 0) or "ddpm" for ``predict_action``.
         num_inference_steps: sampling steps; None means 16 for DDIM and K for DDPM.
         down_dims: channels per level of the temporal U-Net (Diffusion Policy: 256/512/1024).
@@ -374,9 +380,21 @@ class DiffusionPolicyBase(Policy):
             else:
                 x0, eps = out, (inv_sqrt_a * x - out) / ratio
             if clip:
-                x0 = x0.clamp(-1.0, 1.0)
+                x0 = self.clip_prediction(x0)
             x = c_x0 * x0 + c_x * x + c_eps * eps + sigma * z[i + 1]
         return x
+
+    def clip_prediction(self, x0: torch.Tensor) -> torch.Tensor:
+        """The ``clip_sample`` step on a predicted clean chunk (B, horizon, 10): a box clamp to
+        [-1, 1] without symmetry, :func:`clip_action_norms` (which commutes with rotations) for a
+        policy whose :meth:`symmetry_group` has more than the identity."""
+        if self._has_symmetry:
+            return clip_action_norms(x0)
+        return x0.clamp(-1.0, 1.0)
+
+    @functools.cached_property
+    def _has_symmetry(self) -> bool:
+        return self.symmetry_group().shape[0] > 1
 
     @torch.no_grad()
     def predict_action(

@@ -1,4 +1,5 @@
-"""Agents that need no policy: the scripted expert, an open-loop demo replay, and holding still.
+"""Agents that need no policy (the scripted expert, an open-loop demo replay, holding still) and a
+wrapper that records what another agent executes.
 
 They follow the ``isp.policies.agent.Agent`` protocol (``reset()``, ``act(frame) -> (k, 10)``) and
 use the runner's optional ``bind(env, seed)`` hook. Their classes are picklable factories for
@@ -78,4 +79,23 @@ class ReplayAgent:
         if len(chunk) < self.chunk:  # past the end: hold the last action
             chunk = np.concatenate([chunk, np.repeat(self._current[-1:], self.chunk - len(chunk), 0)])
         self._t += self.chunk
+        return chunk
+
+
+class ActionRecorder:
+    """Passes ``agent`` through (``reset``, ``observe``, ``act``) and keeps every action chunk it hands
+    to the simulator in ``chunks``, to compare two closed loops step by step."""
+
+    def __init__(self, agent) -> None:
+        self.agent, self.chunks = agent, []
+
+    def reset(self) -> None:
+        self.agent.reset()
+
+    def observe(self, frame: dict[str, np.ndarray]) -> None:
+        self.agent.observe(frame)
+
+    def act(self, frame: dict[str, np.ndarray]) -> np.ndarray:
+        chunk = np.asarray(self.agent.act(frame))
+        self.chunks.append(chunk)
         return chunk
