@@ -3,8 +3,9 @@
     python benchmarks/study_paired.py STUDY_OUT
 
 Every rotated evaluation runs the same 50 episode seeds (the same initial states) as the cell's
-last unrotated evaluation, so the two are compared episode by episode: ``lost`` counts episodes that
-succeed unrotated and fail rotated, ``gained`` the reverse. Under "the rotation changes nothing in
+unrotated evaluation of the same checkpoint (the one at its training step), so the two are compared
+episode by episode: ``lost`` counts episodes that succeed unrotated and fail rotated, ``gained`` the
+reverse. Under "the rotation changes nothing in
 law" each discordant episode is a fair coin, and McNemar's exact test gives the two-sided p-value
 2 P(Binomial(lost + gained, 1/2) <= min(lost, gained)). The last lines pool every cell of a method
 for each rotation.
@@ -32,11 +33,12 @@ def outcomes(record: dict) -> dict[int, bool]:
     return {int(e["seed"]): bool(e["success"]) for e in record["per_episode"]}
 
 
-def last_eval(run_dir: Path) -> dict:
+def eval_at(run_dir: Path, step: int) -> dict:
+    """The unrotated evaluation at training step ``step`` (the rotated checkpoint's) in metrics.jsonl."""
     lines = (run_dir / "metrics.jsonl").read_text().splitlines()
-    evals = [r for r in map(json.loads, lines) if r.get("kind") == "eval"]
+    evals = [r for r in map(json.loads, lines) if r.get("kind") == "eval" and r.get("step") == step]
     if not evals:
-        raise SystemExit(f"{run_dir / 'metrics.jsonl'}: no 'eval' record")
+        raise SystemExit(f"{run_dir / 'metrics.jsonl'}: no 'eval' record at step {step}")
     return evals[-1]
 
 
@@ -52,13 +54,14 @@ def main() -> None:
         rotated = sorted((run_dir / "frame_rotations").glob("*.json"))
         if not rotated:
             continue
-        base = outcomes(last_eval(run_dir))
         method = method_of[run_dir.name]
         for path in rotated:
             frame = path.stem.replace("=", ":")
-            moved = outcomes(json.loads(path.read_text()))
+            record = json.loads(path.read_text())
+            base = outcomes(eval_at(run_dir, record["metadata"]["step"]))
+            moved = outcomes(record)
             if moved.keys() != base.keys():
-                raise SystemExit(f"{path}: its episode seeds differ from {run_dir / 'metrics.jsonl'}'s last eval")
+                raise SystemExit(f"{path}: its episode seeds differ from the unrotated eval's in {run_dir / 'metrics.jsonl'}")
             lost = sum(base[s] and not moved[s] for s in base)
             gained = sum(moved[s] and not base[s] for s in base)
             pooled[method, frame][0] += lost
