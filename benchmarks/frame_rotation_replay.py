@@ -9,8 +9,9 @@ unrotated with z, and in the frame rotated by g with g z (the same law). For g i
 policy must then execute the same actions, so the per-step difference shows how exact the trained
 network is in closed loop (float32 rounding, amplified by contact dynamics) and where trajectories
 part. Each line: both outcomes and lengths, the largest executed-action difference, the first step
-that differs by more than 1e-4, and how often ``clip_sample`` found a predicted x0 outside [-1, 1]
-(where diffusers' box clamp would act; ISP clips by norm, which commutes with g).
+that differs by more than 1e-4 and, for ``prediction_type="sample"`` (the network's output is x0),
+how often a predicted x0 left [-1, 1] (where diffusers' box clamp would act; a policy with a
+symmetry group clips by norm instead, which commutes with g).
 """
 
 from __future__ import annotations
