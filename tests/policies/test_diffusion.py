@@ -293,7 +293,8 @@ def test_the_equivariant_clip_commutes_with_rotations_where_a_box_clamp_does_not
     torch.testing.assert_close(clip_action_norms(rotate_action(a, g)), rotate_action(clipped, g), rtol=0, atol=1e-12)
     assert clipped[..., :9].unflatten(-1, (3, 3)).norm(dim=-1).max() <= 3 ** 0.5 + 1e-12
     assert clipped[..., 9].abs().max() <= 1 and torch.equal(clipped[..., 9], a[..., 9].clamp(-1, 1))
-    inside = 2 * torch.rand(4, 16, 10, generator=generator, dtype=torch.float64) - 1
-    assert torch.equal(clip_action_norms(inside), inside)
+    for dtype in (torch.float64, torch.float32):  # inside the box: bit for bit unchanged
+        inside = 2 * torch.rand(4, 16, 10, generator=generator, dtype=dtype) - 1
+        assert torch.equal(clip_action_norms(inside), inside)
     box = (rotate_action(a, g).clamp(-1, 1) - rotate_action(a.clamp(-1, 1), g)).abs().max()
     assert box > 0.1, box

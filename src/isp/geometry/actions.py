@@ -88,7 +88,8 @@ def clip_action_norms(action: torch.Tensor, radius: float = math.sqrt(3.0)) -> t
     """
     blocks = action[..., :9].unflatten(-1, (3, 3))
     norms = blocks.norm(dim=-1, keepdim=True)
-    scaled = blocks * (radius / norms.clamp_min(radius))
+    # blocks inside the ball pass bit for bit (a scale of radius / radius is not exactly 1 in torch)
+    scaled = torch.where(norms > radius, blocks * (radius / norms), blocks)
     return torch.cat([scaled.flatten(-2), action[..., GRIPPER].clamp(-1.0, 1.0)], -1)
 
 
