@@ -56,8 +56,8 @@ def main() -> None:
             continue
         method = method_of[run_dir.name]
         for path in rotated:
-            frame = path.stem.replace("=", ":")
             record = json.loads(path.read_text())
+            frame = record["frame_rotation_spec"]
             base = outcomes(eval_at(run_dir, record["metadata"]["step"]))
             moved = outcomes(record)
             if moved.keys() != base.keys():
