@@ -21,7 +21,9 @@ from bench_isp import count, gflop, make_batch
 #: (policy, preset); None, the paper's sizes, comes first for each policy: the ratios divide by it
 ROWS: tuple[tuple[str, str | None], ...] = (
     ("isp_so3", None), ("isp_so3", "light"), ("isp_so3", "small"), ("isp_so3", "cpu"),
+    ("isp_so3", "cpu_light"),
     ("isp_so2", None), ("isp_so2", "light"), ("isp_so2", "small"), ("isp_so2", "cpu"),
+    ("isp_so2", "cpu_light"),
     ("diffusion_policy", None), ("diffusion_policy", "small"), ("diffusion_policy", "cpu"),
 )
 

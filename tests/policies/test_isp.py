@@ -243,11 +243,12 @@ def generated_order(H: torch.Tensor, generators: tuple[int, ...]) -> int:
     return len(reached)
 
 
-@pytest.mark.parametrize("preset", ["light", "cpu"])
+@pytest.mark.parametrize("preset", ["light", "cpu", "cpu_light"])
 @pytest.mark.parametrize("name,generators", [("isp_so3", (1, 13)), ("isp_so2", (1,))], ids=["isp_so3", "isp_so2"])
 def test_light_and_cpu_presets_are_exactly_H_equivariant(name, generators, preset):
-    """The ``light`` preset (76 px, lmax 6, |S| = |H|) and the ``cpu`` one (48 px, field norm, one
-    step without the hand's position, lmax 6) at their own sizes, in float64, for elements that
+    """The ``light`` preset (76 px, lmax 6, |S| = |H|), the ``cpu`` one (48 px, field norm, one
+    step without the hand's position, lmax 6) and ``cpu_light`` (``cpu`` at lmax 4, half widths)
+    at their own sizes, in float64, for elements that
     generate H (checked): exactness for them gives it for their products, i.e. all of H, at a
     thirtieth of the cost of all 60 elements of I60 (about 1 s each on 2 cores)."""
     torch.manual_seed(0)
@@ -277,3 +278,9 @@ def test_light_preset_trains_with_at_most_a_third_of_the_paper_flops():
     images (benchmarks/preset_flops.py prints the whole table)."""
     paper, light = (training_flops_per_sample("isp_so3", preset) for preset in (None, "light"))
     assert 3 * light <= paper, (paper / 1e9, light / 1e9)
+
+
+def test_cpu_light_preset_trains_with_at_most_a_third_of_the_cpu_flops():
+    """isp_so3 ``cpu_light`` against ``cpu``, the light row of the CPU study against its full one."""
+    full, light = (training_flops_per_sample("isp_so3", preset) for preset in ("cpu", "cpu_light"))
+    assert 3 * light <= full, (full / 1e9, light / 1e9)

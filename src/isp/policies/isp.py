@@ -180,6 +180,21 @@ _LIGHT: dict[str, Any] = {
     "down_dims": (128, 256, 512),
 }
 
+#: the ``cpu`` preset at under a third of its training compute, for the CPU study's light row: the
+#: same encoder and observation (the 2-field C8 CNN, 0.16 of the 0.86 GFLOP per training sample, is
+#: as narrow as it goes), lmax 4 instead of 6 (SO(3) signals of 165 instead of 455 coefficients),
+#: a 300-point SO(3) activation grid (5 orbits of I60, above 165), and half the SO(3) and U-Net
+#: widths. FlopCounterMode, forward + backward per sample: 0.855 -> 0.272 GFLOP (3.14x less); one
+#: training step at batch 32 on a 2-core Xeon, 383 -> 205 ms. Exactly H-equivariant.
+_CPU_LIGHT: dict[str, Any] = {
+    **_CPU,
+    "lmax": 4,
+    "activation_grid_points": 300,
+    "sphere_channels": (8, 8, 8),
+    "action_channels": 8,
+    "down_dims": (8, 16),
+}
+
 IMAGE_ENCODERS = ("c8", "resnet")
 #: per element and observation step, the proprioception's local-frame lift: 2 gripper values, 3 vectors
 PROPRIO_LIFT_DIM = 2 + 3 * 3
@@ -190,7 +205,7 @@ ABLATIONS: dict[str, dict[str, Any]] = {
     "no_equivariant_unet": {"equivariant_unet": False},
     "delta": {"rotation_correction": False, "action_frame": "gripper"},
 }
-_PRESETS: dict[str, dict[str, Any]] = {"tiny": _TINY, "small": _SMALL, "cpu": _CPU, "light": _LIGHT, **ABLATIONS}
+_PRESETS: dict[str, dict[str, Any]] = {"tiny": _TINY, "small": _SMALL, "cpu": _CPU, "cpu_light": _CPU_LIGHT, "light": _LIGHT, **ABLATIONS}
 
 
 @dataclasses.dataclass
