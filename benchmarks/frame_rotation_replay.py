@@ -24,7 +24,7 @@ import torch
 from isp.geometry.actions import rotate_action
 from isp.policies.agent import PolicyAgent
 from isp.policies.base import load_policy
-from isp.policies.frame_rotation import FrameRotatedAgent, parse_frame_rotation
+from isp.policies.frame_rotation import FrameRotatedAgent, in_symmetry_group, parse_frame_rotation
 from isp.sim.agents import ActionRecorder
 from isp.sim.env import make_env
 from isp.sim.evaluate import run_episode
@@ -66,8 +66,7 @@ def main() -> None:
     policy = load_policy(args.checkpoint).eval()
     g = parse_frame_rotation(args.rotation)
     H = policy.symmetry_group().numpy()
-    distance = np.abs(H - g).reshape(len(H), -1).max(1).min()
-    print(f"{policy.name}: {args.rotation} is {'in' if distance < 1e-6 else 'NOT in'} its group ({len(H)} elements)")
+    print(f"{policy.name}: {args.rotation} is {'in' if in_symmetry_group(g, H) else 'NOT in'} its group ({len(H)} elements)")
     outside = {"calls": 0, "over": 0}
     denoise = policy.denoise_with_cond
 

@@ -18,11 +18,13 @@ import torch
 import isp
 from isp.errors import ConfigError
 from isp.geometry.actions import rotate_action
-from isp.geometry.groups import icosahedral_group
+from isp.geometry.groups import icosahedral_group, symmetry_group
 from isp.policies.agent import PolicyAgent
 from isp.policies.frame_rotation import (
     FrameRotatedAgent,
     axis_rotation,
+    distance_to_group,
+    in_symmetry_group,
     parse_frame_rotation,
     rotate_actions,
     rotate_frame,
@@ -31,6 +33,16 @@ from isp.policies.frame_rotation import (
 from isp.sim.agents import ActionRecorder
 from isp.sim.evaluate import run_episode
 from isp.sim.env import make_env
+
+
+def test_group_membership():
+    """I60's elements and products are in I60; z:45 is in C8 and not in I60; a near miss is out."""
+    I60, C8 = (symmetry_group(name).numpy() for name in ("I60", "C8"))
+    assert max(distance_to_group(I60[i] @ I60[j], I60) for i in range(60) for j in (1, 13, 59)) < 1e-12
+    assert in_symmetry_group(parse_frame_rotation("z:45"), C8) and not in_symmetry_group(parse_frame_rotation("z:45"), I60)
+    assert in_symmetry_group(parse_frame_rotation("x:90,y:90"), I60) and not in_symmetry_group(parse_frame_rotation("x:90,y:90"), C8)
+    near = parse_frame_rotation("z:45.01")  # 1e-4 rad from an element: its entries differ by about that
+    assert 5e-5 < distance_to_group(near, C8) < 2e-4 and not in_symmetry_group(near, C8)
 
 
 def test_specs():
@@ -129,8 +141,8 @@ def test_isp_closed_loop_is_invariant_to_frame_rotations_in_its_group(name, insi
 
     g = parse_frame_rotation(inside)
     H = policy.symmetry_group().double().numpy()
-    assert np.abs(H - g).reshape(len(H), -1).max(1).min() < 1e-6, f"{inside} is not an element of {name}'s group"
-    assert np.abs(H - parse_frame_rotation(outside)).reshape(len(H), -1).max(1).min() > 0.1
+    assert in_symmetry_group(g, H), f"{inside} is not an element of {name}'s group"
+    assert distance_to_group(parse_frame_rotation(outside), H) > 0.1
     plain = executed(None)
     in_group = np.abs(executed(inside) - plain).max()
     off_group = np.abs(executed(outside) - plain).max()

@@ -130,19 +130,17 @@ def test_frame_rotations_are_checked_when_the_spec_is_built():
 
 def test_suggested_frame_rotations_are_in_the_groups_they_claim():
     """The help's set: in isp_so2's group (C8) and not isp_so3's (I60), in neither, in I60 and not C8."""
-    import numpy as np
-
     from isp.policies.base import make_policy
-    from isp.policies.frame_rotation import parse_frame_rotation
+    from isp.policies.frame_rotation import distance_to_group, parse_frame_rotation
     from isp.train.cli_study import SUGGESTED_FRAME_ROTATIONS
 
     groups = {name: make_policy(name, "tiny").symmetry_group().numpy() for name in ("isp_so2", "isp_so3")}
     assert [len(groups["isp_so2"]), len(groups["isp_so3"])] == [8, 60]
 
     def member(text: str, name: str) -> bool:
-        distance = np.abs(groups[name] - parse_frame_rotation(text)).reshape(len(groups[name]), -1).max(1).min()
+        distance = distance_to_group(parse_frame_rotation(text), groups[name])
         assert distance < 1e-12 or distance > 0.1
-        return bool(distance < 1e-12)
+        return distance < 1e-12
 
     assert [(member(t, "isp_so2"), member(t, "isp_so3")) for t in SUGGESTED_FRAME_ROTATIONS] == [
         (True, False), (False, False), (False, True)]
@@ -178,6 +176,7 @@ def test_study_evaluates_the_best_checkpoint_in_rotated_frames_and_resumes_them(
     for text, success in successes.items():
         stored = json.loads(frame_rotation_path(run_dir, text).read_text())
         assert (stored["frame_rotation_spec"], stored["eval/success_rate"], stored["checkpoint"]) == (text, success, str(checkpoint))
+        assert stored["frame_rotation_in_symmetry_group"] is (text == "z:45")  # in isp_so2's C8; the tilt is not
         assert [e["seed"] for e in stored["per_episode"]] == [100_000, 100_001]  # the training evaluations' episodes
         assert all(e["steps"] <= 8 for e in stored["per_episode"])
     assert json.loads((out / "results.jsonl").read_text())["frame_rotation_success"] == successes

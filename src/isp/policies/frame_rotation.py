@@ -92,6 +92,17 @@ def check_rotation(g: np.ndarray, what: str = "frame rotation") -> np.ndarray:
     return g
 
 
+def distance_to_group(g: np.ndarray, H: np.ndarray) -> float:
+    """min over h in H (|H|, 3, 3) of max_ij |g - h|_ij: 0 up to rounding for g in H, at least
+    about the rotation angle to the nearest element otherwise."""
+    return float(np.abs(np.asarray(H, dtype=np.float64) - g).reshape(len(H), -1).max(1).min())
+
+
+def in_symmetry_group(g: np.ndarray, H: np.ndarray, tolerance: float = 1e-6) -> bool:
+    """Whether the rotation g is an element of H (|H|, 3, 3), to ``tolerance`` per entry."""
+    return distance_to_group(g, H) < tolerance
+
+
 def rotate_frame(frame: dict[str, np.ndarray], g: np.ndarray, center: np.ndarray) -> dict[str, np.ndarray]:
     """A frame's eef pose re-expressed in the world frame rotated by g about ``center``; the other
     keys pass through."""

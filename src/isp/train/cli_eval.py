@@ -107,5 +107,10 @@ def run(args: argparse.Namespace) -> int:
     )
     write_results(out / RESULTS_FILE, summary, checkpoint)
     print(json.dumps({k: summary[k] for k in ("task", "episodes", "eval/success_rate", "eval/mean_length", "videos")}))
+    if rotation is not None:
+        relation = ("in the policy's symmetry group: an exactly equivariant policy scores as unrotated, up to "
+                    "sampling noise" if summary["frame_rotation_in_symmetry_group"] else
+                    "outside the policy's symmetry group: nothing ties this score to the unrotated one")
+        print(f"[eval] frame rotation {args.frame_rotation}: {relation}")
     print(f"[eval] results in {out / RESULTS_FILE}")
     return 0

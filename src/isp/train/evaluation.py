@@ -22,7 +22,7 @@ import torch
 from isp.data.camera import CameraPipeline
 from isp.errors import CheckpointError, ConfigError
 from isp.policies.agent import Agent, PolicyAgent, SeededAgent, takes_generator
-from isp.policies.frame_rotation import FrameRotatedAgent
+from isp.policies.frame_rotation import FrameRotatedAgent, in_symmetry_group
 from isp.policies.base import Policy, load_policy, read_checkpoint
 
 
@@ -167,11 +167,15 @@ def evaluate_checkpoint(
     in one line before any simulator starts) and used in-process, or re-loaded in every worker.
 
     ``frame_rotation`` (3, 3): run the episodes with the robot's world frame rotated by it (see
-    :mod:`isp.policies.frame_rotation`); the summary then has ``frame_rotation`` (row-major)."""
+    :mod:`isp.policies.frame_rotation`); the summary then has ``frame_rotation`` (row-major) and
+    ``frame_rotation_in_symmetry_group`` (whether the policy is equivariant to it, i.e. whether it
+    must score as unrotated)."""
     checkpoint = Path(checkpoint)
     policy = load_policy(checkpoint, expected_policy=expected_policy, map_location=device)
     name = policy.name
     rotation = None if frame_rotation is None else tuple(float(v) for v in np.asarray(frame_rotation).reshape(9))
+    in_group = None if frame_rotation is None else in_symmetry_group(np.asarray(frame_rotation),
+                                                                     policy.symmetry_group().numpy())
     if workers <= 1:
         factory: Callable[[], Agent] = LoadedAgentFactory(policy, device, checkpoint_camera(checkpoint), rotation)
     else:
@@ -182,6 +186,7 @@ def evaluate_checkpoint(
     summary = evaluate_agent(factory, name, task, episodes, workers=workers, device=device, **kwargs)
     if rotation is not None:
         summary["frame_rotation"] = list(rotation)
+        summary["frame_rotation_in_symmetry_group"] = in_group
     return summary
 
 
