@@ -1,7 +1,7 @@
 """Speed of every policy against Diffusion Policy, in one run on one machine.
 
-For each method at one preset (default sizes, or ``--preset tiny`` / ``small``; methods without
-that preset are skipped): parameter count, FLOPs per prediction and per training sample,
+For each method at one preset (default sizes, or ``--preset tiny`` / ``small``, or per method as
+``NAME:PRESET``; methods without that preset are skipped): parameter count, FLOPs per prediction and per training sample,
 ``predict_action`` latency at batch 1 (diffusion policies with DDIM, 16 steps), one training
 step (forward, backward, AdamW) at ``--batch`` (64 by default), each as a ratio to Diffusion
 Policy, and the achieved FLOP/s (FLOPs counted by ``torch.utils.flop_counter.FlopCounterMode``
@@ -10,6 +10,7 @@ in the untimed warm-up run) against the dense fp32 matmul rate measured in the s
     python benchmarks/compare_speed.py                      # default sizes, batch 64
     python benchmarks/compare_speed.py --preset tiny
     python benchmarks/compare_speed.py --batch 8 --methods diffusion_policy isp_so2
+    python benchmarks/compare_speed.py --batch 32 --methods diffusion_policy:cpu isp_so3:cpu isp_so3:cpu_light
 
 Images are fed at 84x84 (the dataset's size; the policies crop them). Times are medians of
 ``--repeats`` runs after one warm-up run.
@@ -87,7 +88,8 @@ def bench_method(name: str, preset: str | None, batch: int, repeats: int, device
     generator = torch.Generator().manual_seed(0)
     torch.manual_seed(0)
     policy = isp.make_policy(name, preset).to(device)
-    row = {"method": name, "params": sum(p.numel() for p in policy.parameters())}
+    row = {"method": name if preset is None else f"{name}:{preset}", "name": name,
+           "params": sum(p.numel() for p in policy.parameters())}
     if hasattr(policy, "set_sampler"):
         policy.set_sampler("ddim", 16)
     policy.eval()
@@ -111,32 +113,33 @@ def main() -> int:
     parser.add_argument("--preset", default=None, help="preset of every method (default: the default sizes)")
     parser.add_argument("--batch", type=int, default=64, help="training batch size (default 64)")
     parser.add_argument("--repeats", type=int, default=2, help="timed runs after the warm-up (median)")
-    parser.add_argument("--methods", nargs="+", default=None, help=f"subset of {', '.join(ORDER)}")
+    parser.add_argument("--methods", nargs="+", default=None,
+                        help=f"subset of {', '.join(ORDER)}, each optionally NAME:PRESET (default: --preset)")
     parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     parser.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")
     args = parser.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
     device = torch.device(args.device)
-    methods = args.methods or ORDER
-    unknown = sorted(set(methods) - set(policy_names()))
+    methods = [(name, preset or args.preset) for name, _, preset in (m.partition(":") for m in args.methods or ORDER)]
+    unknown = sorted({name for name, _ in methods} - set(policy_names()))
     if unknown:
         parser.error(f"unknown methods {unknown}; known: {', '.join(policy_names())}")
     peak = matmul_rate(device)
     label = torch.cuda.get_device_name(device) if device.type == "cuda" else f"CPU, {torch.get_num_threads()} threads"
     print(f"device: {label}; torch {torch.__version__}; fp32 matmul 2048^3: {peak / 1e9:.1f} GFLOP/s")
-    print(f"preset: {args.preset or 'default'}; predict_action at batch 1 (DDIM 16); training step at batch {args.batch}; median of {args.repeats}\n")
+    print(f"preset: {args.preset or 'default'} (unless a method names one); predict_action at batch 1 (DDIM 16); training step at batch {args.batch}; median of {args.repeats}\n")
     rows = []
-    for name in methods:
+    for name, preset in methods:
         try:
             policy_class(name)
-            rows.append(bench_method(name, args.preset, args.batch, args.repeats, device))
+            rows.append(bench_method(name, preset, args.batch, args.repeats, device))
         except ConfigError as exc:
             print(f"skipped {name}: {exc}")
             continue
         r = rows[-1]
-        print(f"  measured {name}: infer {r['infer_s']:.3f} s, train {r['train_s']:.3f} s", flush=True)
-    base = next((r for r in rows if r["method"] == "diffusion_policy"), None)
+        print(f"  measured {r['method']}: infer {r['infer_s']:.3f} s, train {r['train_s']:.3f} s", flush=True)
+    base = next((r for r in rows if r["name"] == "diffusion_policy"), None)
     print()
     print("| method | params (M) | predict_action (s) | vs DP | GFLOP / prediction | GFLOP/s (% peak) | train step (s) | vs DP "
           "| training GFLOP / sample | GFLOP/s (% peak) |")

@@ -6,11 +6,12 @@
 # A sub-grid with the same training settings (a new OUT), e.g. DP at ISP's wall time:
 #   ISP_STUDY_OUT=runs/dp_5000 ISP_STUDY_METHODS=diffusion_policy:cpu ISP_STUDY_TASKS=lift \
 #   ISP_STUDY_DEMOS=50 ISP_STUDY_STEPS=5000 bash benchmarks/cpu_study.sh
+# (ISP_STUDY_SEEDS picks the training seeds, default 0 1 2.)
 set -euo pipefail
 OUT=${ISP_STUDY_OUT:-runs/cpu_study}
 exec .venv/bin/isp study --out "$OUT" \
   --methods ${ISP_STUDY_METHODS:-diffusion_policy:cpu isp_so2:cpu isp_so3:cpu} \
-  --tasks ${ISP_STUDY_TASKS:-lift stack_d1 square_d2} --demos ${ISP_STUDY_DEMOS:-50 100} --seeds 0 1 2 \
+  --tasks ${ISP_STUDY_TASKS:-lift stack_d1 square_d2} --demos ${ISP_STUDY_DEMOS:-50 100} --seeds ${ISP_STUDY_SEEDS:-0 1 2} \
   --steps ${ISP_STUDY_STEPS:-1250} --image-size 96 --eval-every 100000 --episodes 50 --workers 2 \
   train.batch_size=32 train.lr=1e-3 train.lr_scheduler=constant_with_warmup train.lr_warmup_steps=30 \
   train.num_workers=0 train.checkpoint_every=5 train.eval_videos=0 train.log_every=5 train.action_error_every=2 \

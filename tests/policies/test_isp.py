@@ -259,18 +259,18 @@ def test_light_and_cpu_presets_are_exactly_H_equivariant(name, generators, prese
     assert errors.max() <= 1e-8, errors.max()
 
 
-def training_flops_per_sample(name: str, preset: str | None) -> float:
-    """FLOPs of one ``compute_loss`` and its backward at batch 2, halved, at the preset's sizes; on
-    the meta device, since FlopCounterMode counts from shapes alone."""
+def training_flops_per_sample(name: str, preset: str | None, batch_size: int = 2) -> float:
+    """FLOPs of one ``compute_loss`` and its backward at ``batch_size``, divided by it, at the
+    preset's sizes; on the meta device, since FlopCounterMode counts from shapes alone."""
     torch.manual_seed(0)
     policy = isp.make_policy(name, preset).to("meta").train()
     generator = torch.Generator().manual_seed(13)
-    obs = random_obs(policy.config, 2, generator, torch.float32)
+    obs = random_obs(policy.config, batch_size, generator, torch.float32)
     batch = {"obs": {key: value.to("meta") for key, value in obs.items()},
-             "action": torch.randn(2, policy.config.horizon, 10, device="meta")}
+             "action": torch.randn(batch_size, policy.config.horizon, 10, device="meta")}
     with FlopCounterMode(display=False) as counter:
         policy.compute_loss(batch).backward()
-    return counter.get_total_flops() / 2
+    return counter.get_total_flops() / batch_size
 
 
 def test_light_preset_trains_with_at_most_a_third_of_the_paper_flops():
@@ -280,7 +280,10 @@ def test_light_preset_trains_with_at_most_a_third_of_the_paper_flops():
     assert 3 * light <= paper, (paper / 1e9, light / 1e9)
 
 
-def test_cpu_light_preset_trains_with_at_most_a_third_of_the_cpu_flops():
-    """isp_so3 ``cpu_light`` against ``cpu``, the light row of the CPU study against its full one."""
-    full, light = (training_flops_per_sample("isp_so3", preset) for preset in ("cpu", "cpu_light"))
-    assert 3 * light <= full, (full / 1e9, light / 1e9)
+def test_cpu_light_preset_cuts_the_cpu_flops_as_documented():
+    """isp_so3 ``cpu_light`` against ``cpu``, the CPU study's light row against its full one: the
+    README's 3.14x at batch 2 and 2.88x at the study's batch 32 (per-batch work spreads over more
+    samples there, and ``cpu`` has more of it)."""
+    for batch_size, documented in ((2, 3.14), (32, 2.88)):
+        full, light = (training_flops_per_sample("isp_so3", preset, batch_size) for preset in ("cpu", "cpu_light"))
+        assert full / light >= documented - 0.01, (batch_size, full / 1e9, light / 1e9)
