@@ -185,8 +185,8 @@ _LIGHT: dict[str, Any] = {
 #: as narrow as it goes), lmax 4 instead of 6 (SO(3) signals of 165 instead of 455 coefficients),
 #: a 300-point SO(3) activation grid (5 orbits of I60, above 165), and half the SO(3) and U-Net
 #: widths. FlopCounterMode, forward + backward per sample: 0.855 -> 0.272 GFLOP at batch 2 (3.14x
-#: less), 0.723 -> 0.251 at the study's batch 32 (2.88x: the ``cpu`` model has more per-batch
-#: work, its SO(3) kernels, to spread); one batch-32 training step on a 2-core Xeon, 332 -> 197 ms
+#: less), 0.723 -> 0.251 at the study's batch 32 (2.88x: ``cpu`` has more FLOPs that do not
+#: grow with the batch, 0.28 GFLOP a step against 0.05, to spread); one batch-32 training step on a 2-core Xeon, 332 -> 197 ms
 #: (``benchmarks/compare_speed.py``). Exactly H-equivariant. Lift, 50 demos: docs/results.md.
 _CPU_LIGHT: dict[str, Any] = {
     **_CPU,

@@ -169,7 +169,7 @@ def evaluate_checkpoint(
     ``frame_rotation`` (3, 3): run the episodes with the robot's world frame rotated by it (see
     :mod:`isp.policies.frame_rotation`); the summary then has ``frame_rotation`` (row-major) and
     ``frame_rotation_in_symmetry_group`` (whether the policy is equivariant to it, i.e. whether it
-    must score as unrotated)."""
+    scores as unrotated up to sampling noise)."""
     checkpoint = Path(checkpoint)
     policy = load_policy(checkpoint, expected_policy=expected_policy, map_location=device)
     name = policy.name
