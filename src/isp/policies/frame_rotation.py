@@ -93,8 +93,8 @@ def check_rotation(g: np.ndarray, what: str = "frame rotation") -> np.ndarray:
 
 
 def distance_to_group(g: np.ndarray, H: np.ndarray) -> float:
-    """min over h in H (|H|, 3, 3) of max_ij |g - h|_ij: 0 up to rounding for g in H, at least
-    about the rotation angle to the nearest element otherwise."""
+    """min over h in H (|H|, 3, 3) of max_ij |g - h|_ij: 0 up to rounding for g in H, growing with
+    the angle to the nearest element otherwise."""
     return float(np.abs(np.asarray(H, dtype=np.float64) - g).reshape(len(H), -1).max(1).min())
 
 
