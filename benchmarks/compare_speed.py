@@ -2,9 +2,9 @@
 
 For each method at one preset (default sizes, or ``--preset tiny`` / ``small``, or per method as
 ``NAME:PRESET``; methods without that preset are skipped): parameter count, FLOPs per prediction
-and per training sample, ``predict_action`` latency at batch 1 (diffusion policies with DDIM, 16 steps), one training
-step (forward, backward, AdamW) at ``--batch`` (64 by default), each as a ratio to Diffusion
-Policy, and the achieved FLOP/s (FLOPs counted by ``torch.utils.flop_counter.FlopCounterMode``
+and per training sample, ``predict_action`` latency at batch 1 (diffusion policies with DDIM, 16
+steps), one training step (forward, backward, AdamW) at ``--batch`` (64 by default), each as a
+ratio to Diffusion Policy, and the achieved FLOP/s (FLOPs counted by ``torch.utils.flop_counter.FlopCounterMode``
 in the untimed warm-up run) against the dense fp32 matmul rate measured in the same run.
 
     python benchmarks/compare_speed.py                      # default sizes, batch 64
