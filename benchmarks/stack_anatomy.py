@@ -29,7 +29,7 @@ import torch
 from isp.policies.agent import PolicyAgent
 from isp.policies.base import load_policy, read_checkpoint
 from isp.sim.env import make_env
-from isp.sim.experts import make_expert
+from isp.sim.agents import ExpertAgent
 from isp.train.evaluation import checkpoint_camera
 
 STAGES = ("none", "grasped", "lifted", "over B", "touching", "success")
@@ -51,11 +51,14 @@ def stage(stack) -> tuple[int, float | None]:
 
 
 def episode(env, agent, seed: int, horizon: int) -> dict:
-    """One episode of ``agent`` (``reset()``, ``act(frame) -> (k, 10)``, optionally ``observe(frame)``
-    for the frames inside a chunk); its furthest stage and closest approach."""
+    """One episode of ``agent`` (the runner's protocol: optionally ``bind(env, seed)``, ``reset()``,
+    ``act(frame) -> (k, 10)``, optionally ``observe(frame)`` for the frames inside a chunk); its
+    furthest stage and closest approach."""
     stack = env.robosuite_env
     torch.manual_seed(seed)
     frame = env.reset(seed=seed)
+    if hasattr(agent, "bind"):
+        agent.bind(env, seed)
     agent.reset()
     observe = getattr(agent, "observe", None)
     steps, best, closest, success = 0, 0, None, False
@@ -77,19 +80,6 @@ def episode(env, agent, seed: int, horizon: int) -> dict:
             "closest_mm": None if closest is None else round(1000 * closest, 1)}
 
 
-class ExpertAgent:
-    """The scripted expert as an agent: one action a call, planned from the state at ``reset``."""
-
-    def __init__(self, env):
-        self.expert = make_expert(env)
-
-    def reset(self) -> None:
-        self.expert.reset()
-
-    def act(self, frame) -> list[np.ndarray]:
-        return [self.expert.act()]
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("checkpoint", nargs="?")
@@ -104,7 +94,7 @@ def main() -> None:
     env_kwargs = {} if args.expert else read_checkpoint(args.checkpoint).get("metadata", {}).get("eval_env", {})
     env = make_env("stack_d1", **{**env_kwargs, "horizon": args.horizon})
     if args.expert:
-        agent = ExpertAgent(env)
+        agent = ExpertAgent()
     else:
         agent = PolicyAgent(load_policy(args.checkpoint), camera=checkpoint_camera(args.checkpoint))
     rows = []

@@ -19,6 +19,7 @@ from collections import defaultdict
 from math import comb
 from pathlib import Path
 
+from isp.train.metrics import read_metrics
 from isp.train.study import StudySpec, cells
 
 
@@ -33,13 +34,9 @@ def outcomes(record: dict) -> dict[int, bool]:
     return {int(e["seed"]): bool(e["success"]) for e in record["per_episode"]}
 
 
-def eval_at(run_dir: Path, step: int) -> dict:
-    """The unrotated evaluation at training step ``step`` (the rotated checkpoint's) in metrics.jsonl."""
-    lines = (run_dir / "metrics.jsonl").read_text().splitlines()
-    evals = [r for r in map(json.loads, lines) if r.get("kind") == "eval" and r.get("step") == step]
-    if not evals:
-        raise SystemExit(f"{run_dir / 'metrics.jsonl'}: no 'eval' record at step {step}")
-    return evals[-1]
+def evals_by_step(run_dir: Path) -> dict[int, dict]:
+    """The run's unrotated evaluations, keyed by training step (the last one of a step wins)."""
+    return {r["step"]: r for r in read_metrics(run_dir) if r.get("kind") == "eval"}
 
 
 def main() -> None:
@@ -55,10 +52,13 @@ def main() -> None:
         if not rotated:
             continue
         method = method_of[run_dir.name]
+        unrotated = evals_by_step(run_dir)
         for path in rotated:
             record = json.loads(path.read_text())
-            frame = record["frame_rotation_spec"]
-            base = outcomes(eval_at(run_dir, record["metadata"]["step"]))
+            frame, step = record["frame_rotation_spec"], record["metadata"]["step"]
+            if step not in unrotated:
+                raise SystemExit(f"{run_dir / 'metrics.jsonl'}: no 'eval' record at step {step}")
+            base = outcomes(unrotated[step])
             moved = outcomes(record)
             if moved.keys() != base.keys():
                 raise SystemExit(f"{path}: its episode seeds differ from the unrotated eval's in {run_dir / 'metrics.jsonl'}")
