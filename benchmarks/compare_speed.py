@@ -84,16 +84,13 @@ def matmul_rate(device: torch.device, n: int = 2048, repeats: int = 5) -> float:
     return 2 * n**3 / best
 
 
-def bench_method(name: str, preset: str | None, batch: int, repeats: int, device: torch.device) -> dict:
+def time_policy(policy: Policy, batch: int, repeats: int, device: torch.device) -> dict:
+    """``predict_action`` at batch 1 with the policy's own sampler and one training step (forward,
+    backward, AdamW) at ``batch``: seconds (median of ``repeats``) and FLOPs of each."""
     generator = torch.Generator().manual_seed(0)
-    torch.manual_seed(0)
-    policy = isp.make_policy(name, preset).to(device)
-    row = {"method": name if preset is None else f"{name}:{preset}", "name": name,
-           "params": sum(p.numel() for p in policy.parameters())}
-    if hasattr(policy, "set_sampler"):
-        policy.set_sampler("ddim", 16)
     policy.eval()
     obs1 = make_batch(policy, 1, device, generator)["obs"]
+    row = {}
     row["infer_s"], row["infer_flops"] = timed(lambda: policy.predict_action(obs1), repeats, device)
     policy.train()
     train_batch = make_batch(policy, batch, device, generator)
@@ -106,6 +103,17 @@ def bench_method(name: str, preset: str | None, batch: int, repeats: int, device
 
     row["train_s"], row["train_flops"] = timed(step, repeats, device)
     return row
+
+
+def bench_method(name: str, preset: str | None, batch: int, repeats: int, device: torch.device) -> dict:
+    """:func:`time_policy` of ``name`` at ``preset``, diffusion policies sampling with DDIM, 16 steps."""
+    torch.manual_seed(0)
+    policy = isp.make_policy(name, preset).to(device)
+    row = {"method": name if preset is None else f"{name}:{preset}", "name": name,
+           "params": sum(p.numel() for p in policy.parameters())}
+    if hasattr(policy, "set_sampler"):
+        policy.set_sampler("ddim", 16)
+    return {**row, **time_policy(policy, batch, repeats, device)}
 
 
 def main() -> int:
