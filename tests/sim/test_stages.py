@@ -14,20 +14,22 @@ def _place(task, joint: str, position) -> None:
     task.sim.forward()
 
 
-@pytest.fixture
-def square():
-    env = make_env("square_d2", render=False)
+def _task_at_reset(name: str):
+    """The robosuite env of ``name`` reset with seed 5 (no rendering); closed after the test."""
+    env = make_env(name, render=False)
     env.reset(seed=5)
     yield env.robosuite_env
     env.close()
+
+
+@pytest.fixture
+def square():
+    yield from _task_at_reset("square_d2")
 
 
 @pytest.fixture
 def stack():
-    env = make_env("stack_d1", render=False)
-    env.reset(seed=5)
-    yield env.robosuite_env
-    env.close()
+    yield from _task_at_reset("stack_d1")
 
 
 def test_square_stages(square, monkeypatch):
