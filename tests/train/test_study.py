@@ -96,6 +96,12 @@ def test_table_reports_mean_and_spread_over_seeds():
     assert "| b | 20 ± 0 (1) | - | 20.0 | 2.0 min |" in table
 
 
+def test_table_columns_follow_the_study_task_order_then_demos():
+    results = [{"method": "a", "task": t, "demos": d, "best_success": 0.5, "wall_s": 60.0}
+               for t, d in (("stack_d1", 100), ("lift", 50), ("stack_d1", 50))]
+    assert "| method | stack_d1 50 demos | stack_d1 100 demos | lift 50 demos |" in format_table(summarize(results))
+
+
 def test_table_has_a_column_per_frame_rotation():
     results = [{"method": "a", "task": "lift", "demos": 10, "best_success": s, "wall_s": 60.0,
                 "frame_rotation_success": {"z:45": r, "x:90,y:90": 0.1}} for s, r in ((0.5, 0.4), (0.9, 0.6), (0.7, None))]

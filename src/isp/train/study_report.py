@@ -54,11 +54,13 @@ def _entry(stats: dict[str, Any] | None) -> str:
 
 
 def format_table(rows: list[dict[str, Any]]) -> str:
-    """Markdown: methods down, (task, demos) across, each followed by its frame-rotation columns;
+    """Markdown: methods down, (task, demos) across (tasks in the order of ``rows``, demos rising),
+    each followed by its frame-rotation columns;
     ``mean ± spread (n)`` in percent (rotation columns only where some cell was evaluated in that
     frame). A method's mean is over the unrotated columns that every method has a result in, so a
     partial study compares its methods on the same columns; its wall time is over all its columns."""
-    columns = sorted({(r["task"], r["demos"]) for r in rows}, key=lambda c: (c[0], c[1]))
+    tasks = list(dict.fromkeys(r["task"] for r in rows))  # the study's task order
+    columns = sorted({(r["task"], r["demos"]) for r in rows}, key=lambda c: (tasks.index(c[0]), c[1]))
     specs = list(dict.fromkeys(spec for r in rows for spec in r["rotations"]))
     methods = list(dict.fromkeys(r["method"] for r in rows))
     index = {(r["method"], r["task"], r["demos"]): r for r in rows}
@@ -123,7 +125,7 @@ def _plot_vs_demos(rows: list[dict[str, Any]], path: Path) -> None:
                 ax.errorbar(demos, mean, yerr=spread, marker="o", ms=3, capsize=2, label=method)
         return task
 
-    _per_task_figure(sorted({r["task"] for r in rows}), draw, "demos", "max success", path)
+    _per_task_figure(list(dict.fromkeys(r["task"] for r in rows)), draw, "demos", "max success", path)
 
 
 def _plot_vs_time(results: list[dict[str, Any]], path: Path) -> None:
@@ -139,7 +141,7 @@ def _plot_vs_time(results: list[dict[str, Any]], path: Path) -> None:
                         label=method)
         return f"{task}, {demos} demos"
 
-    _per_task_figure(sorted({r["task"] for r in results}), draw, "training wall time (min)", "success", path)
+    _per_task_figure(list(dict.fromkeys(r["task"] for r in results)), draw, "training wall time (min)", "success", path)
 
 
 def write_study_report(out: Path, results: list[dict[str, Any]]) -> None:
