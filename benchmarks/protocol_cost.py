@@ -90,7 +90,7 @@ def cell_cost(run, cell, lengths: np.ndarray, timing: dict, sim_step_s: float, w
 
 
 def hours(seconds: float) -> str:
-    return f"{seconds / 3600:.2f} h"
+    return f"{seconds / 3600:.2f} h" if seconds >= 3600 else f"{seconds / 60:.1f} min"
 
 
 def main() -> int:
