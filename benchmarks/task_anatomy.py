@@ -22,16 +22,15 @@ from isp.policies.agent import PolicyAgent
 from isp.policies.base import load_policy, read_checkpoint
 from isp.sim.env import make_env
 from isp.sim.agents import ExpertAgent
-from isp.sim.stages import TASK_STAGES, task_stages
+from isp.sim.stages import TASK_STAGES, StageFunction, task_stages
 from isp.train.evaluation import checkpoint_camera
 
 
-def episode(env, agent, task_name: str, seed: int, horizon: int) -> dict:
+def episode(env, agent, names: tuple[str, ...], stage: StageFunction, seed: int, horizon: int) -> dict:
     """One episode of ``agent`` (the runner's protocol: optionally ``bind(env, seed)``, ``reset()``,
     ``act(frame) -> (k, 10)``, optionally ``observe(frame)`` for the frames inside a chunk); its
-    furthest stage and closest approach."""
+    furthest stage (one of ``names``, read by ``stage``) and closest approach."""
     task = env.robosuite_env
-    names, stage = task_stages(task_name)
     torch.manual_seed(seed)
     frame = env.reset(seed=seed)
     if hasattr(agent, "bind"):
@@ -70,7 +69,7 @@ def main() -> None:
         parser.error("give a CHECKPOINT or --expert")
     metadata = {} if args.expert else read_checkpoint(args.checkpoint).get("metadata", {})
     task = args.task or metadata.get("task")
-    task_stages(task)  # a task without stages fails here, before the simulator starts
+    names, stage = task_stages(task)  # a task without stages fails here, before the simulator starts
     torch.set_num_threads(1)
     env_kwargs = metadata.get("eval_env", {}) if task == metadata.get("task") else {}
     env = make_env(task, **{**env_kwargs, "horizon": args.horizon})
@@ -81,11 +80,10 @@ def main() -> None:
     rows = []
     try:
         for seed in range(args.seed, args.seed + args.episodes):
-            rows.append(episode(env, agent, task, seed, args.horizon))
+            rows.append(episode(env, agent, names, stage, seed, args.horizon))
             print(json.dumps(rows[-1]), flush=True)
     finally:
         env.close()
-    names = task_stages(task)[0]
     reached = [names.index(r["stage"]) for r in rows]
     print(f"{task}: success {100 * np.mean([r['success'] for r in rows]):.0f}% over {len(rows)} episodes; reached at least: "
           + ", ".join(f"{name} {sum(s >= k for s in reached)}" for k, name in enumerate(names) if k))

@@ -37,7 +37,6 @@ STACK_STAGES = ("none", "grasped", "lifted", "over B", "touching", "success")
 SQUARE_STAGES = ("none", "grasped", "lifted", "over peg", "on peg", "success")
 OVER_B_M = 0.02
 PEG_WINDOW_M = 0.03  # robosuite's on_peg window in x and y
-PEG_HALF_HEIGHT_M = 0.1  # the square peg's box half-height (robosuite's pegs_arena.xml)
 NUT_LIFTED_M = 0.05  # above the table: on_peg's height limit, 4 cm above the resting nut's centre
 
 StageFunction = Callable[[Any], tuple[int, float | None]]
@@ -63,12 +62,13 @@ def square_stage(task: Any) -> tuple[int, float | None]:
     2 cm above the table, and a falling nut is not a lifted one."""
     nut = np.array(task.sim.data.body_xpos[task.obj_body_id[task.nuts[0].name]])
     peg = np.array(task.sim.data.body_xpos[task.peg1_body_id])
+    peg_half_height = float(task.sim.model.geom_size[task.sim.model.body_geomadr[task.peg1_body_id]][2])  # its box
     distance = float(np.linalg.norm(nut[:2] - peg[:2]))
     if task._check_success():
         return 5, distance
     if task.on_peg(nut, 0):
         return 4, distance
-    if bool(np.all(np.abs(nut[:2] - peg[:2]) < PEG_WINDOW_M)) and nut[2] > peg[2] + PEG_HALF_HEIGHT_M:
+    if bool(np.all(np.abs(nut[:2] - peg[:2]) < PEG_WINDOW_M)) and nut[2] > peg[2] + peg_half_height:
         return 3, distance
     grasped = bool(task._check_grasp(gripper=task.robots[0].gripper, object_geoms=task.nuts[0]))
     if grasped and nut[2] > task.table_offset[2] + NUT_LIFTED_M:
