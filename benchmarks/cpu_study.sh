@@ -6,9 +6,11 @@
 # A sub-grid with the same training settings (a new OUT), e.g. DP at ISP's wall time:
 #   ISP_STUDY_OUT=runs/dp_5000 ISP_STUDY_METHODS=diffusion_policy:cpu ISP_STUDY_TASKS=lift \
 #   ISP_STUDY_DEMOS=50 ISP_STUDY_STEPS=5000 bash benchmarks/cpu_study.sh
-# (ISP_STUDY_SEEDS picks the training seeds, default 0 1 2.)
+# (ISP_STUDY_SEEDS picks the training seeds, default 0 1 2.) A part of the grid, in its own OUT (to
+# split the study between machines or sessions): ISP_STUDY_ONLY='stack_d1-100d-*-s0 square_d2-*-s1'
 set -euo pipefail
 OUT=${ISP_STUDY_OUT:-runs/cpu_study}
+read -ra ONLY <<< "${ISP_STUDY_ONLY:-}"
 exec .venv/bin/isp study --out "$OUT" \
   --methods ${ISP_STUDY_METHODS:-diffusion_policy:cpu isp_so2:cpu isp_so3:cpu} \
   --tasks ${ISP_STUDY_TASKS:-lift stack_d1 square_d2} --demos ${ISP_STUDY_DEMOS:-50 100} --seeds ${ISP_STUDY_SEEDS:-0 1 2} \
@@ -16,4 +18,4 @@ exec .venv/bin/isp study --out "$OUT" \
   train.batch_size=32 train.lr=1e-3 train.lr_scheduler=constant_with_warmup train.lr_warmup_steps=30 \
   train.num_workers=0 train.checkpoint_every=5 train.eval_videos=0 train.log_every=5 train.action_error_every=2 \
   data.val_fraction=0.1 data.rotation_augmentation=false data.camera_crop=48 \
-  ${@:+--frame-rotations "$@"}
+  ${ONLY[@]:+--only "${ONLY[@]}"} ${@:+--frame-rotations "$@"}

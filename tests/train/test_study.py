@@ -9,7 +9,8 @@ import pytest
 
 from isp.errors import ConfigError
 from isp.train.metrics import read_metrics
-from isp.train.study import CELL_DONE, StudySpec, cell_overrides, cells, frame_rotation_path, run_study
+from isp.train.study import (CELL_DONE, StudySpec, cell_overrides, cells, frame_rotation_path, run_study,
+                             select_cells)
 from isp.train.study_report import format_table, summarize
 
 # two methods x two demo counts, one seed; a few steps and one short evaluation episode per cell
@@ -33,6 +34,32 @@ def test_cells_are_named_and_ordered():
         StudySpec(methods=("isp_so2",), tasks=("lift",), demos=(2,), steps=10, minutes=1.0)
     with pytest.raises(ConfigError, match="policy.KEY"):
         StudySpec(methods=("isp_so2",), tasks=("lift",), demos=(2,), steps=1, overrides={"lr": "1"})
+
+
+def test_only_selects_cells_by_pattern_in_grid_order():
+    grid = cells(SPEC)
+    assert select_cells(grid, ()) == grid
+    picked = select_cells(grid, ("*-isp_so2-*", "lift-2d-*"))
+    assert [c.name for c in picked] == ["lift-2d-diffusion_policy-small-s0", "lift-2d-isp_so2-tiny-s0",
+                                        "lift-3d-isp_so2-tiny-s0"]
+    with pytest.raises(ConfigError, match="'lift-5d-\\*' matches none of the study's 4 cells"):
+        select_cells(grid, ("lift-2d-*", "lift-5d-*"))
+
+
+def test_study_reports_only_the_selected_cells(tmp_path, monkeypatch):
+    """A part of the grid runs in its own folder; the cells outside it are neither trained nor reported."""
+    import isp.sim.generate
+    import isp.train.study as study
+
+    trained = []
+    monkeypatch.setattr(isp.sim.generate, "generate", lambda task, n, path, **kw: None)
+    monkeypatch.setattr(study, "_train_cell", lambda spec, cell, data, run_dir: trained.append(cell.name))
+    monkeypatch.setattr(study, "cell_result", lambda cell, run_dir: {"cell": cell.name, "best_step": None})
+    monkeypatch.setattr("isp.train.study_report.write_study_report", lambda out, results: None)
+    records = run_study(SPEC, tmp_path / "part", echo=lambda message: None, only=("lift-3d-*",))
+    assert trained == [r["cell"] for r in records] == ["lift-3d-diffusion_policy-small-s0", "lift-3d-isp_so2-tiny-s0"]
+    saved = [json.loads(line)["cell"] for line in (tmp_path / "part" / "results.jsonl").read_text().splitlines()]
+    assert saved == trained
 
 
 @pytest.mark.slow

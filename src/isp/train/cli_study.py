@@ -4,6 +4,7 @@
         --demos 20 50 --seeds 0 1 2 --steps 2000 [--preset small] [train.lr=1e-3 ...]
     isp study --out runs/paper --spec configs/paper_protocol.json     # a grid from a file
     isp study --out runs/study ... --frame-rotations z:45 z:30 x:90,y:90   # + rotated-frame columns
+    isp study --out runs/part2 ... --only 'stack_d1-100d-*'   # a part of the grid (shell patterns)
 
 Re-run the same command to continue a stopped study: finished cells are skipped (and only their
 missing frame-rotation evaluations are run).
@@ -48,6 +49,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
              "but not I60, in neither group, in I60 (isp_so3's group: 120 deg about the (1,1,-1) diagonal, "
              "which tips world z onto -y) but not C8",
     )
+    parser.add_argument("--only", nargs="+", default=(), metavar="PATTERN",
+                        help="run and report only the cells whose name matches a shell pattern "
+                             "('stack_d1-100d-*', '*-s0'), in grid order; put KEY=VALUE overrides before this option")
     parser.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="config overrides for every cell")
 
 
@@ -67,7 +71,7 @@ def run(args: argparse.Namespace) -> int:
         payload.update(workers=args.workers, device=args.device)
         if args.frame_rotations is not None:
             payload["frame_rotations"] = args.frame_rotations
-        run_study(StudySpec.from_dict(payload), args.out)
+        run_study(StudySpec.from_dict(payload), args.out, only=tuple(args.only))
         return 0
     if not (args.methods and args.tasks and args.demos):
         raise ConfigError("isp study needs --methods, --tasks and --demos (or --spec FILE)")
@@ -78,5 +82,5 @@ def run(args: argparse.Namespace) -> int:
         workers=args.workers, device=args.device, overrides=parse_overrides(args.overrides),
         frame_rotations=tuple(args.frame_rotations or ()),
     )
-    run_study(spec, args.out)
+    run_study(spec, args.out, only=tuple(args.only))
     return 0

@@ -27,6 +27,7 @@ between sessions (the missing ones of finished cells are then evaluated).
 from __future__ import annotations
 
 import dataclasses
+import fnmatch
 import json
 import shutil
 import time
@@ -157,6 +158,18 @@ def cells(spec: StudySpec) -> list[Cell]:
                 for seed in spec.seeds:
                     out.append(Cell(task, demos, policy, None if preset == PAPER else preset, seed))
     return out
+
+
+def select_cells(grid: list[Cell], patterns: tuple[str, ...]) -> list[Cell]:
+    """The cells of ``grid`` whose name matches any of the shell-style ``patterns`` (all of them when
+    there are none), in grid order; a pattern that matches no cell is an error, not an empty study."""
+    if not patterns:
+        return grid
+    for pattern in patterns:
+        if not any(fnmatch.fnmatchcase(cell.name, pattern) for cell in grid):
+            raise ConfigError(f"--only {pattern!r} matches none of the study's {len(grid)} cells "
+                              f"(they are named like {grid[0].name!r})")
+    return [cell for cell in grid if any(fnmatch.fnmatchcase(cell.name, p) for p in patterns)]
 
 
 def dataset_path(out: Path, spec: StudySpec, task: str) -> Path:
@@ -293,15 +306,19 @@ def _train_cell(spec: StudySpec, cell: Cell, dataset: Path, run_dir: Path) -> No
     atomic_write_text(run_dir / CELL_DONE, json.dumps({"done": True, "cell": cell.name}))
 
 
-def run_study(spec: StudySpec, out: str | Path, echo: Callable[[str], None] = print) -> list[dict[str, Any]]:
-    """Run (or continue) the study in ``out``; returns the records of all cells and writes the
-    results, the table and the plots (:mod:`isp.train.study_report`) after every cell."""
+def run_study(spec: StudySpec, out: str | Path, echo: Callable[[str], None] = print,
+              only: tuple[str, ...] = ()) -> list[dict[str, Any]]:
+    """Run (or continue) the study in ``out``; returns the records of its cells and writes the
+    results, the table and the plots (:mod:`isp.train.study_report`) after every cell.
+
+    ``only``: cell-name patterns (:func:`select_cells`); the other cells are neither run nor
+    reported, so one grid can be split between machines or sessions, each with its own ``out``."""
     from isp.sim.generate import generate
     from isp.train.study_report import write_study_report
 
     out = Path(out)
     _check_spec(out, spec)
-    grid = cells(spec)
+    grid = select_cells(cells(spec), only)
     results: list[dict[str, Any]] = []
     trained_s: list[float] = []
     started = time.perf_counter()
