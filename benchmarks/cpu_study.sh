@@ -6,8 +6,9 @@
 # A sub-grid with the same training settings (a new OUT), e.g. DP at ISP's wall time:
 #   ISP_STUDY_OUT=runs/dp_5000 ISP_STUDY_METHODS=diffusion_policy:cpu ISP_STUDY_TASKS=lift \
 #   ISP_STUDY_DEMOS=50 ISP_STUDY_STEPS=5000 bash benchmarks/cpu_study.sh
-# (ISP_STUDY_SEEDS picks the training seeds, default 0 1 2.) A part of the grid, in its own OUT (to
-# split the study between machines or sessions): ISP_STUDY_ONLY='stack_d1-100d-*-s0 square_d2-*-s1'
+# (ISP_STUDY_SEEDS picks the training seeds, default 0 1 2.) Only a part of the grid (to split the
+# study between machines or sessions; OUT's table then holds that part):
+#   ISP_STUDY_ONLY='stack_d1-100d-*-s0 square_d2-*-s1' bash benchmarks/cpu_study.sh
 set -euo pipefail
 OUT=${ISP_STUDY_OUT:-runs/cpu_study}
 read -ra ONLY <<< "${ISP_STUDY_ONLY:-}"

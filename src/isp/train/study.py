@@ -312,7 +312,8 @@ def run_study(spec: StudySpec, out: str | Path, echo: Callable[[str], None] = pr
     results, the table and the plots (:mod:`isp.train.study_report`) after every cell.
 
     ``only``: cell-name patterns (:func:`select_cells`); the other cells are neither run nor
-    reported, so one grid can be split between machines or sessions, each with its own ``out``."""
+    reported (``results.jsonl`` and the table then hold the selected cells; a run without ``only``
+    reports every finished one), so one grid can be split between machines or sessions."""
     from isp.sim.generate import generate
     from isp.train.study_report import write_study_report
 
