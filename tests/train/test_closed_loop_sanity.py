@@ -16,7 +16,8 @@ of 5 within 120 steps and 4 of 5 within 400, lift's horizon (MimicGen's). The ep
 that horizon: a replay that misses a grasp may retry, as in any evaluation, and since sampling is
 seeded per episode the first 120 steps are the same, so the longer horizon can only add successes.
 The ISP-SO(2) fit is the suite's longest test (866 s; the suite took 1,173 s under ``-n 2`` on the
-AMD EPYC; on a faster day of the same machine 504 s and 742 s). On that machine training seeds 1 and 2 (``train.seed``) replay 4 and 5 of 5 at these
+AMD EPYC; on a faster day of the same machine 504 s and 742 s). On that machine training seeds 1
+and 2 (``train.seed``) replay 4 and 5 of 5 at these
 2,000 steps; a batch of 16, which would save about 40% of the fit, replays 4, 3 and 5 of 5 at seeds
 0-2, so the test keeps the batch of 32.
 """
