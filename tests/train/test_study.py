@@ -117,9 +117,10 @@ def test_table_reports_mean_and_spread_over_seeds():
     assert rows["a", "lift"]["mean"] == pytest.approx(0.7) and rows["a", "lift"]["spread"] == pytest.approx(0.2)
     assert rows["b", "lift"]["seeds"] == 1 and rows["b", "lift"]["spread"] == 0.0
     table = format_table(summarize(results))
-    # the mean leaves out stack_d1, which b has no result in; the wall time is over all of a's columns
+    # the mean leaves out stack_d1, which b has no result in; the wall time is over all of a's cells,
+    # (3 x 60 + 180) / 4 s, not the mean of its two columns' means, (60 + 180) / 2 s
     assert "| method | lift 10 demos | stack_d1 10 demos | mean over shared columns | wall time per cell |" in table
-    assert "| a | 70 ± 20 (3) | 0 ± 0 (1) | 70.0 | 2.0 min |" in table
+    assert "| a | 70 ± 20 (3) | 0 ± 0 (1) | 70.0 | 1.5 min |" in table
     assert "| b | 20 ± 0 (1) | - | 20.0 | 2.0 min |" in table
 
 

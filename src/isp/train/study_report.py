@@ -2,7 +2,7 @@
 
 ``results.md``: one row per method, one column per task and demo count, each entry the mean and
 the spread (sample standard deviation) over seeds of the max-over-training success, with the seed
-count, plus the mean wall time per cell; after each (task, demos) column, one per frame rotation
+count, plus the method's mean wall time over its cells; after each (task, demos) column, one per frame rotation
 (the cells' best checkpoints in that rotated frame, ``frame_rotation_success``), the same way.
 ``success_vs_demos.png``: that mean against the demo
 count, one panel per task (both plots only once some cell has been evaluated). ``success_vs_time.png``: every evaluation's success against the cell's
@@ -34,7 +34,7 @@ def _over_seeds(values: list[float | None]) -> dict[str, Any]:
 
 def summarize(results: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """Per (method, task, demos): mean, spread and count over seeds of the best success, the same
-    per frame rotation (``rotations``), and the mean wall time."""
+    per frame rotation (``rotations``), and each seed's wall time (``walls_s``)."""
     specs = list(dict.fromkeys(spec for r in results for spec in r.get("frame_rotation_success", {})))
     rows = []
     for (method, task, demos), records in _groups(results).items():
@@ -42,7 +42,7 @@ def summarize(results: list[dict[str, Any]]) -> list[dict[str, Any]]:
             "method": method, "task": task, "demos": demos, **_over_seeds([r["best_success"] for r in records]),
             "rotations": {spec: _over_seeds([r.get("frame_rotation_success", {}).get(spec) for r in records])
                           for spec in specs},
-            "wall_s": statistics.fmean(r["wall_s"] for r in records),
+            "walls_s": [r["wall_s"] for r in records],
         })
     return rows
 
@@ -58,7 +58,8 @@ def format_table(rows: list[dict[str, Any]]) -> str:
     each followed by its frame-rotation columns;
     ``mean ± spread (n)`` in percent (rotation columns only where some cell was evaluated in that
     frame). A method's mean is over the unrotated columns that every method has a result in, so a
-    partial study compares its methods on the same columns; its wall time is over all its columns."""
+    partial study compares its methods on the same columns; its wall time per cell is the mean over
+    all its cells in the columns it has a result in (each cell counts once, whatever its column's seeds)."""
     tasks = list(dict.fromkeys(r["task"] for r in rows))  # the study's task order
     columns = sorted({(r["task"], r["demos"]) for r in rows}, key=lambda c: (tasks.index(c[0]), c[1]))
     specs = list(dict.fromkeys(spec for r in rows for spec in r["rotations"]))
@@ -84,7 +85,7 @@ def format_table(rows: list[dict[str, Any]]) -> str:
             cells.append(_entry(row))
             cells.extend(_entry(None if row is None else row["rotations"][spec]) for spec in rotated[column])
             if has_mean(method, column):
-                walls.append(row["wall_s"])
+                walls.extend(row["walls_s"])
                 if column in shared:
                     means.append(row["mean"])
         overall = f"{100 * statistics.fmean(means):.1f}" if means else "-"
@@ -151,7 +152,7 @@ def write_study_report(out: Path, results: list[dict[str, Any]]) -> None:
                "frame rotated by SPEC (`isp eval --frame-rotation SPEC`)." if any(r["rotations"] for r in rows) else "")
     text = ("# Study results\n\nMax-over-training success on the fixed evaluation seeds, mean ± spread over "
             "training seeds (number of seeds), in percent. A method's mean is over the columns that every method "
-            "has a result in; the wall time per cell is over all its columns." + rotated + "\n\n" + format_table(rows))
+            "has a result in; the wall time per cell is the mean over all its cells." + rotated + "\n\n" + format_table(rows))
     atomic_write_text(Path(out) / "results.md", text)
     if any(r["mean"] is not None for r in rows):  # cells without evaluations have nothing to plot
         _plot_vs_demos(rows, Path(out) / "success_vs_demos.png")
