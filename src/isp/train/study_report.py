@@ -2,8 +2,9 @@
 
 ``results.md``: one row per method, one column per task and demo count, each entry the mean and
 the spread (sample standard deviation) over seeds of the max-over-training success, with the seed
-count, plus the method's mean wall time over its cells; after each (task, demos) column, one per frame rotation
-(the cells' best checkpoints in that rotated frame, ``frame_rotation_success``), the same way.
+count, plus the method's mean wall time over its cells; after each (task, demos) column, one per
+frame rotation (the cells' best checkpoints in that rotated frame, ``frame_rotation_success``), the
+same way.
 ``success_vs_demos.png``: that mean against the demo
 count, one panel per task (both plots only once some cell has been evaluated). ``success_vs_time.png``: every evaluation's success against the cell's
 training wall time, averaged over seeds at each evaluation index, at the largest demo count.
@@ -152,7 +153,8 @@ def write_study_report(out: Path, results: list[dict[str, Any]]) -> None:
                "frame rotated by SPEC (`isp eval --frame-rotation SPEC`)." if any(r["rotations"] for r in rows) else "")
     text = ("# Study results\n\nMax-over-training success on the fixed evaluation seeds, mean ± spread over "
             "training seeds (number of seeds), in percent. A method's mean is over the columns that every method "
-            "has a result in; the wall time per cell is the mean over all its cells." + rotated + "\n\n" + format_table(rows))
+            "has a result in; the wall time per cell is the mean over all its cells." + rotated + "\n\n"
+            + format_table(rows))
     atomic_write_text(Path(out) / "results.md", text)
     if any(r["mean"] is not None for r in rows):  # cells without evaluations have nothing to plot
         _plot_vs_demos(rows, Path(out) / "success_vs_demos.png")
