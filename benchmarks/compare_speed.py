@@ -30,6 +30,7 @@ import isp
 from isp.errors import ConfigError
 from isp.geometry.rotations import matrix_to_quat, random_rotations
 from isp.policies.base import Policy, policy_class, policy_names
+from isp.train.learner import make_optimizer
 
 ORDER = ["diffusion_policy", "isp_so3", "isp_so2", "equidiff", "act"]
 
@@ -94,7 +95,7 @@ def time_policy(policy: Policy, batch: int, repeats: int, device: torch.device) 
     row["infer_s"], row["infer_flops"] = timed(lambda: policy.predict_action(obs1), repeats, device)
     policy.train()
     train_batch = make_batch(policy, batch, device, generator)
-    optimiser = torch.optim.AdamW(policy.parameters(), lr=1e-4, betas=(0.95, 0.999), weight_decay=1e-6)
+    optimiser = make_optimizer(policy.parameters(), lr=1e-4, betas=(0.95, 0.999), weight_decay=1e-6)
 
     def step() -> None:
         optimiser.zero_grad(set_to_none=True)

@@ -132,3 +132,26 @@ def test_kernel_is_cached_in_eval_and_follows_the_weights():
         assert torch.allclose(conv(x), 2 * first, atol=1e-5)
     conv.train()
     assert conv.kernel() is not conv.kernel()
+
+
+@pytest.mark.parametrize("group", ["C8", "I60"])
+def test_sampled_conv_is_the_conv_then_the_sampling(group):
+    """The folded kernel of ``SO3Conv.sampled`` is the same linear map as sampling after the conv
+    (float64), in training mode and from the cache in eval mode, and follows the weights."""
+    from isp.geometry.groups import symmetry_group
+    from isp.nn.group_sampling import GroupSampler
+
+    torch.manual_seed(0)
+    conv = SO3Conv(3, 5, LMAX).double()
+    sampler = GroupSampler(symmetry_group(group), LMAX).double()
+    x = torch.randn(4, 2, 3, 455, dtype=torch.float64)
+    expected = sampler(conv(x))
+    assert conv.sampled(x, sampler.wigner).shape == expected.shape == (4, 2, len(sampler.wigner.T), 5)
+    assert rel(conv.sampled(x, sampler.wigner), expected) < 1e-12
+    conv.eval()
+    with torch.no_grad():
+        assert rel(conv.sampled(x, sampler.wigner), expected) < 1e-12
+        conv.weight.mul_(-0.5)
+        assert rel(conv.sampled(x, sampler.wigner), -0.5 * expected) < 1e-12
+    with pytest.raises(ValueError, match=r"sampling matrix \(455, \|S\|\)"):
+        conv.sampled(x, sampler.wigner[:49])

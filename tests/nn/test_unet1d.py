@@ -41,3 +41,13 @@ def test_bad_inputs_name_the_shape():
         net(torch.randn(2, 10, 8), 0, torch.randn(2, 6))
     with pytest.raises(ValueError, match="divisible by n_groups"):
         ConditionalUnet1D(10, down_dims=(12, 24))
+
+
+def test_mish_is_torch_mish_in_value_and_gradient():
+    from isp.nn.unet1d import Mish
+
+    x = (torch.randn(4000, dtype=torch.float64) * 8).requires_grad_()
+    ours, = torch.autograd.grad(Mish()(x).sum(), x)
+    theirs, = torch.autograd.grad(torch.nn.functional.mish(x).sum(), x)
+    assert torch.allclose(Mish()(x), torch.nn.functional.mish(x), rtol=0, atol=1e-12)
+    assert torch.allclose(ours, theirs, rtol=0, atol=1e-12)

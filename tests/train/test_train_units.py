@@ -157,3 +157,25 @@ def test_evaluation_agents_sample_with_the_episode_seed(tmp_path):
         same = first_chunk(7, global_seed=0)
         assert np.array_equal(first_chunk(7, global_seed=1), same)
         assert not np.allclose(first_chunk(8, global_seed=0), same)
+
+
+def test_the_optimiser_is_multi_tensor_adamw_with_the_per_parameter_arithmetic():
+    """``make_optimizer`` (foreach) gives the weights of torch's per-parameter AdamW bit for bit."""
+    from isp.train.learner import make_optimizer
+
+    weights = []
+    for foreach in (True, False):
+        torch.manual_seed(0)
+        net = torch.nn.Sequential(torch.nn.Linear(6, 8), torch.nn.Mish(), torch.nn.Linear(8, 3))
+        if foreach:
+            optimizer = make_optimizer(net.parameters(), 1e-2, (0.95, 0.999), 1e-6)
+            assert optimizer.defaults["foreach"] is True
+        else:
+            optimizer = torch.optim.AdamW(net.parameters(), lr=1e-2, betas=(0.95, 0.999), weight_decay=1e-6, foreach=False)
+        data = torch.randn(16, 6, generator=torch.Generator().manual_seed(1))
+        for _ in range(5):
+            optimizer.zero_grad()
+            net(data).square().mean().backward()
+            optimizer.step()
+        weights.append(torch.cat([p.detach().flatten() for p in net.parameters()]))
+    assert torch.equal(weights[0], weights[1])

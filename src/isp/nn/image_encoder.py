@@ -355,7 +355,9 @@ class C8ImageEncoder(nn.Module):
             raise ValueError(f"C8ImageEncoder: expected square images (B, C, S, S), got {tuple(image.shape)}")
         if self.output_size(image.shape[-1], self.pools) < 1:
             raise ValueError(f"C8ImageEncoder: image side {image.shape[-1]} is too small for {self.pools} poolings")
-        x = self.act(self.lift_norm(self.lift(image)))
+        # channels-last: oneDNN's convolutions of few channels are faster on it (the C8 CNN of the cpu
+        # presets: 18% of its forward + backward on a 2-core CPU); the values are the same function
+        x = self.act(self.lift_norm(self.lift(image.contiguous(memory_format=torch.channels_last))))
         out = {"lift": x}
         for index, stage in enumerate(self.stages):
             for b, block in enumerate(stage):

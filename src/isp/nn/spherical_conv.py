@@ -151,18 +151,23 @@ class _KernelConv(ExactConstants):
         raise NotImplementedError
 
     def kernel(self) -> torch.Tensor:
+        return self._cached("kernel", self.build_kernel)
+
+    def _cached(self, name: str, build: Callable[[], torch.Tensor], *key: object) -> torch.Tensor:
+        """``build()``, rebuilt while training or with gradients on, else kept until the weight
+        (or ``key``) changes."""
+        caches = self.__dict__.setdefault("_kernel_caches", {})
         if self.training or torch.is_grad_enabled():
-            self._kernel_cache = None
-            return self.build_kernel()
-        key = (self.weight._version, self.weight.data_ptr(), self.weight.dtype, self.weight.device)
-        cache = getattr(self, "_kernel_cache", None)
-        if cache is None or cache[0] != key:
-            cache = (key, self.build_kernel())
-            self._kernel_cache = cache
+            caches.pop(name, None)
+            return build()
+        full_key = (self.weight._version, self.weight.data_ptr(), self.weight.dtype, self.weight.device, *key)
+        cache = caches.get(name)
+        if cache is None or cache[0] != full_key:
+            cache = caches[name] = (full_key, build())
         return cache[1]
 
     def _apply(self, fn, recurse=True):  # type: ignore[override]
-        self._kernel_cache = None
+        self.__dict__.pop("_kernel_caches", None)
         return super()._apply(fn, recurse)
 
 
@@ -217,6 +222,31 @@ class SO3Conv(_KernelConv):
     def build_kernel(self) -> torch.Tensor:
         """(C_in, C_out, so3_dim) flat blocks psi^l (each (2l+1, 2l+1) row-major)."""
         return torch.einsum("pk,iop->iok", self.D, self.weight) * self._norm
+
+    def sample_kernel(self, wigner: torch.Tensor) -> torch.Tensor:
+        """The convolution followed by evaluation on the elements of S, as one (C_in so3_dim, |S| C_out)
+        matrix: ``G[(i, l m k), (s, o)] = sum_n psi^l[i, o]_{n k} W[(l m n), s]`` for the sampling matrix
+        ``W`` (so3_dim, |S|) of :class:`~isp.nn.group_sampling.GroupSampler`, so that
+        ``sum_(i, lmk) F[i, lmk] G[(i, lmk), (s, o)] = sum_(lmn) F_out^l[o]_{mn} W[(l m n), s]``."""
+        psi = self.kernel()
+        blocks = []
+        for l, s in enumerate(self._slices):
+            d = 2 * l + 1
+            K = psi[..., s].unflatten(-1, (d, d))  # (C_in, C_out, n, k)
+            W = wigner[s].unflatten(0, (d, d))  # (m, n, |S|)
+            blocks.append(torch.einsum("ionk,mns->imkso", K, W).flatten(1, 2))  # (C_in, d d, |S|, C_out)
+        return torch.cat(blocks, 1).flatten(0, 1).flatten(1)
+
+    def sampled(self, x: torch.Tensor, wigner: torch.Tensor) -> torch.Tensor:
+        """``GroupSampler(S)(self(x))``: (..., C_in, so3_dim) -> (..., |S|, C_out) in one matrix product with
+        :meth:`sample_kernel` (kept between calls in eval mode without gradients). For many inputs and
+        few output channels per element, as the noisy action's embedding, this is cheaper than the
+        per-degree products of ``forward`` and the sampling after them."""
+        _check_last(x, so3_dim(self.lmax), self.in_channels, "SO3Conv")
+        if wigner.shape[0] != so3_dim(self.lmax):
+            raise ValueError(f"SO3Conv.sampled: expected a sampling matrix ({so3_dim(self.lmax)}, |S|), got {tuple(wigner.shape)}")
+        G = self._cached("sampled", lambda: self.sample_kernel(wigner), wigner.data_ptr(), wigner._version)
+        return (x.flatten(-2) @ G).unflatten(-1, (wigner.shape[1], self.out_channels))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         _check_last(x, so3_dim(self.lmax), self.in_channels, "SO3Conv")

@@ -520,8 +520,8 @@ class IspPolicy(DiffusionPolicyBase):
         B = noisy_action.shape[0]
         n = self.n_elements
         vectors = noisy_action[..., :9].unflatten(-1, (3, 3))  # position, column 0, column 1
-        e = self.action_conv(self.action_embedding(noisy_action[..., 9:], vectors))  # (B, L, C, so3_dim)
-        e = self.sampler(e)  # (B, L, |S|, C)
+        # the action conv and the sampling on S as one product (SO3Conv.sampled)
+        e = self.action_conv.sampled(self.action_embedding(noisy_action[..., 9:], vectors), self.sampler.wigner)  # (B, L, |S|, C)
         if self.config.local_frame_skip:
             e = torch.cat([e, self.local_frame_lift(noisy_action[..., 9:], vectors)], -1)
         e = e.permute(0, 2, 1, 3).flatten(0, 1)  # (B |S|, L, C)
