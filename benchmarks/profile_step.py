@@ -218,10 +218,9 @@ def build(method: str, batch: int, workdir: Path) -> tuple[Any, Any, Any, torch.
     as ``isp train`` builds them with the quick start's loader settings."""
     name, _, preset = method.partition(":")
     data = write_robomimic_file(workdir / f"{name}.hdf5", n_demos=10, length=(60, 80), image_size=96)
-    overrides = {"train.batch_size": str(batch), "train.num_workers": "0", "train.device": "cpu",
-                 "data.val_fraction": "0", "data.camera_crop": "48" if preset.startswith("cpu") else "0"}
-    if not preset.startswith("cpu"):
-        overrides.pop("data.camera_crop")
+    overrides = {"train.batch_size": str(batch), "train.num_workers": "0", "train.device": "cpu", "data.val_fraction": "0"}
+    if preset.startswith("cpu"):  # the cpu recipes see the centre 48 px of 96 px frames
+        overrides["data.camera_crop"] = "48"
     config = build_run_config(name, data, preset=preset or None, overrides=overrides)
     ctx = dist_utils.DistContext()
     run_data = load_run_data(config.data, ctx, lambda message: None)

@@ -30,7 +30,7 @@ from torch import nn
 class Mish(nn.Module):
     """``x tanh(softplus(x))``, the function of ``nn.Mish``, from three vectorised ops: ATen's fused Mish
     is 1.5x slower in forward + backward on a CPU (a (1920, 16, 16) batch on 2 cores: 4.1 against
-    2.7 ms; on channels-last 4-D tensors 4.5x)."""
+    2.7 ms)."""
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return x * torch.tanh(F.softplus(x))
