@@ -10,6 +10,10 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
+from isp import _moved
+
+_moved.install()  # old module paths import (with a warning) or say where their parts went
+
 __version__ = "0.1.0"
 _POLICY_API = ("Policy", "load_policy", "make_policy", "policy_names")
 __all__ = [*_POLICY_API, "__version__"]

@@ -6,7 +6,7 @@ import pytest
 from isp.sim.env import make_env
 from isp.sim.experts.base import quat_wxyz_to_matrix, yaw_of
 from isp.sim.tasks import TASKS
-from isp.sim.tasks_coffee import HOLDER_FLOOR_HALF, HOLDER_FLOOR_Z, POD_HALF_HEIGHT
+from isp.sim.tasks.coffee_d2 import HOLDER_FLOOR_HALF, HOLDER_FLOOR_Z, POD_HALF_HEIGHT
 from expert_run import assert_generated_demo_replays, run_expert_in_small_steps
 
 
@@ -44,7 +44,7 @@ def _in_holder(env) -> np.ndarray:
 
 def test_registered_as_tier_two_with_mimicgen_horizon():
     spec = TASKS["coffee_d2"]
-    assert (spec.env_name, spec.horizon, spec.tier, spec.module) == ("Coffee_D2", 400, 2, "isp.sim.tasks_coffee")
+    assert (spec.env_name, spec.horizon, spec.tier, spec.module) == ("Coffee_D2", 400, 2, "isp.sim.tasks.coffee_d2")
 
 
 def test_initial_state_distribution_is_mimicgens(env):

@@ -4,13 +4,13 @@ import numpy as np
 import pytest
 
 from isp.errors import ConfigError
-from isp.sim.cabinet import LongCabinetObject
+from isp.sim.tasks.cabinet import LongCabinetObject
 from isp.sim.env import make_env
 from isp.sim.experts.base import quat_wxyz_to_matrix, yaw_of
 from isp.sim.tasks import TASKS
-from isp.sim.tasks_coffee import HOLDER_FLOOR_HALF, HOLDER_FLOOR_Z, POD_HALF_HEIGHT
-from isp.sim.tasks_coffee_preparation import BASE_FRONT
-from isp.sim.tasks_mug import MUG_HALF_HEIGHT
+from isp.sim.tasks.coffee_d2 import HOLDER_FLOOR_HALF, HOLDER_FLOOR_Z, POD_HALF_HEIGHT
+from isp.sim.tasks.coffee_preparation_d1 import BASE_FRONT
+from isp.sim.tasks.mug_cleanup_d1 import MUG_HALF_HEIGHT
 from expert_run import assert_generated_demo_replays, run_expert_in_small_steps
 
 PLATE_TOP = -0.1055 + 0.005  # the base plate's top face, machine frame
@@ -70,7 +70,7 @@ def test_registered_as_tier_two_with_mimicgen_horizon():
         "CoffeePreparation_D1",
         800,
         2,
-        "isp.sim.tasks_coffee_preparation",
+        "isp.sim.tasks.coffee_preparation_d1",
     )
 
 

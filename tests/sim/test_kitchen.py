@@ -7,7 +7,7 @@ from isp.errors import ConfigError
 from isp.sim.env import CAMERA, make_env
 from isp.sim.experts.base import quat_wxyz_to_matrix, yaw_of
 from isp.sim.tasks import TASKS
-from isp.sim.tasks_kitchen import BURNER_HALF, BURNER_Z, POT_BOTTOM, POT_WALL_TOP
+from isp.sim.tasks.kitchen_d1 import BURNER_HALF, BURNER_Z, POT_BOTTOM, POT_WALL_TOP
 from expert_run import assert_generated_demo_replays, run_expert_in_small_steps
 
 TABLE = np.array((-0.2, 0.0, 0.9))
@@ -49,7 +49,7 @@ def _pot_on(env, xy, floor_z: float) -> np.ndarray:
 
 def test_registered_as_tier_two_with_mimicgen_horizon():
     spec = TASKS["kitchen_d1"]
-    assert (spec.env_name, spec.horizon, spec.tier, spec.module) == ("Kitchen_D1", 800, 2, "isp.sim.tasks_kitchen")
+    assert (spec.env_name, spec.horizon, spec.tier, spec.module) == ("Kitchen_D1", 800, 2, "isp.sim.tasks.kitchen_d1")
 
 
 def test_initial_state_distribution_is_mimicgens(env):

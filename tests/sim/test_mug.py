@@ -3,11 +3,11 @@
 import numpy as np
 import pytest
 
-from isp.sim.cabinet import CabinetObject
+from isp.sim.tasks.cabinet import CabinetObject
 from isp.sim.env import make_env
 from isp.sim.experts.base import quat_wxyz_to_matrix, yaw_of
 from isp.sim.tasks import TASKS
-from isp.sim.tasks_mug import MUG_HALF_HEIGHT
+from isp.sim.tasks.mug_cleanup_d1 import MUG_HALF_HEIGHT
 from drawer import assert_reset_to_restores_the_cabinet_pose, place_in_drawer
 from expert_run import assert_generated_demo_replays, run_expert_in_small_steps
 
@@ -37,7 +37,7 @@ def _put_mug(env, drawer_q: float, local: tuple[float, float, float], tilt: floa
 
 def test_registered_as_tier_two_with_mimicgen_horizon():
     spec = TASKS["mug_cleanup_d1"]
-    assert (spec.env_name, spec.horizon, spec.tier, spec.module) == ("MugCleanup_D1", 500, 2, "isp.sim.tasks_mug")
+    assert (spec.env_name, spec.horizon, spec.tier, spec.module) == ("MugCleanup_D1", 500, 2, "isp.sim.tasks.mug_cleanup_d1")
 
 
 def test_initial_state_distribution_is_mimicgens(env):

@@ -36,7 +36,7 @@ def _yaw(quat_wxyz):
 def test_registered_as_a_second_tier_task():
     spec = TASKS["three_piece_assembly_d0"]
     assert (spec.env_name, spec.horizon, spec.tier, spec.module) == (
-        "ThreePieceAssembly_D0", 500, 2, "isp.sim.tasks_three_piece",
+        "ThreePieceAssembly_D0", 500, 2, "isp.sim.tasks.three_piece_assembly_d0",
     )
 
 
@@ -54,7 +54,7 @@ def test_pieces_have_mimicgen_voxel_volumes(env):
 def test_block_object_rejects_blocks_outside_the_grid():
     from robosuite.utils.mjcf_utils import CustomMaterial
 
-    from isp.sim.tasks_three_piece import block_object
+    from isp.sim.tasks.three_piece_assembly_d0 import block_object
 
     wood = CustomMaterial(texture="WoodRed", tex_name="w", mat_name="w_mat")
     with pytest.raises(ValueError, match="bad: block 0"):

@@ -1,7 +1,7 @@
 """MimicGen's Coffee D2, rebuilt asset-free on robosuite 1.5: put the pod into the coffee machine's pod
-holder and close the lid. A :class:`isp.sim.tabletop.TabletopTask` (arena, samplers, pose sensors, reward)
+holder and close the lid. A :class:`isp.sim.tasks.tabletop.TabletopTask` (arena, samplers, pose sensors, reward)
 with :class:`CoffeeMachineTask`, the machine's references, sensors and checks (shared with
-CoffeePreparation, :mod:`isp.sim.tasks_coffee_preparation`).
+CoffeePreparation, :mod:`isp.sim.tasks.coffee_preparation_d1`).
 
 Objects (primitive geoms only; sizes are half-lengths in metres, in the machine frame: origin at
 the centre of its bounding box 0.0865 x 0.1505 x 0.1105, the holder towards +y):
@@ -42,7 +42,7 @@ from robosuite.models.objects import CompositeBodyObject, CompositeObject, Mujoc
 from robosuite.utils.mjcf_utils import CustomMaterial
 from robosuite.utils.observables import sensor
 
-from isp.sim.tabletop import Placement, TabletopTask, composite, textured
+from isp.sim.tasks.tabletop import Placement, TabletopTask, composite, textured
 
 BODY_HALF, BODY_POS = (0.0865, 0.1005, 0.1105), (0.0, -0.05, 0.0)
 BASE_HALF, BASE_POS = (0.042, 0.05, 0.005), (0.0, 0.1005, -0.1055)
@@ -189,7 +189,7 @@ class CoffeePodObject(CompositeObject):
 
 
 class CoffeeMachineTask:
-    """The coffee machine and pod of a :class:`isp.sim.tabletop.TabletopTask` (mixed in before it):
+    """The coffee machine and pod of a :class:`isp.sim.tasks.tabletop.TabletopTask` (mixed in before it):
     references, the ``coffee_pod_holder_pos`` / ``coffee_machine_lid_pos`` / ``hinge_angle`` sensors
     and MimicGen's lid and pod checks. The task's ``make_objects`` sets ``self.coffee_pod`` and
     ``self.coffee_machine`` and names them ``coffee_pod`` / ``coffee_machine``."""

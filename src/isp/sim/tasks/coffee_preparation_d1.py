@@ -1,17 +1,17 @@
 """MimicGen's CoffeePreparation D1, rebuilt asset-free on robosuite 1.5: put the mug on the coffee
 machine's base, open the lid, take the pod out of the drawer, put it into the holder, close the lid.
-A :class:`isp.sim.cabinet.CabinetTask` (the drawer cabinet as a fixed body whose pose is episode task
-state) with the coffee machine's parts of :class:`isp.sim.tasks_coffee.CoffeeMachineTask`.
+A :class:`isp.sim.tasks.cabinet.CabinetTask` (the drawer cabinet as a fixed body whose pose is episode task
+state) with the coffee machine's parts of :class:`isp.sim.tasks.coffee_d2.CoffeeMachineTask`.
 
 Objects (primitive geoms only; sizes are half-lengths in metres):
 
-* coffee machine (``coffee_machine``, free): Coffee D2's (:class:`isp.sim.tasks_coffee.CoffeeMachineObject`:
+* coffee machine (``coffee_machine``, free): Coffee D2's (:class:`isp.sim.tasks.coffee_d2.CoffeeMachineObject`:
   body, base plate, pod holder, lid on a hinge along the machine's x axis with range [0, 2 pi / 3],
   damping 0.005), without a cup on its base as in MimicGen, the base plate lengthened (see below).
 * coffee pod (``coffee_pod``, free): Coffee D2's stepped cylinder.
-* mug (``mug``, free): MugCleanup's (:class:`isp.sim.tasks_mug.MugObject`), see below.
+* mug (``mug``, free): MugCleanup's (:class:`isp.sim.tasks.mug_cleanup_d1.MugObject`), see below.
 * cabinet (``CabinetObject``): MimicGen's long drawer cabinet rebuilt from boxes
-  (:class:`isp.sim.cabinet.LongCabinetObject`; drawer slide range [-1, 0] m, damping 100).
+  (:class:`isp.sim.tasks.cabinet.LongCabinetObject`; drawer slide range [-1, 0] m, damping 100).
 
 Scene (MimicGen's): table 0.8 x 0.8 x 0.05 at (0, 0, 0.8), friction (1, 0.005, 1e-4). Initial state
 of D1 (uniform, relative to the table top): the cabinet fixed at (0.15, -0.35) turned by pi (its drawer
@@ -42,10 +42,10 @@ from __future__ import annotations
 import numpy as np
 from robosuite.models.objects import MujocoObject
 
-from isp.sim.cabinet import LongCabinetObject, CabinetTask
-from isp.sim.tabletop import Placement
-from isp.sim.tasks_coffee import POD_HALF_HEIGHT, CoffeeMachineObject, CoffeeMachineTask, CoffeePodObject
-from isp.sim.tasks_mug import UPRIGHT_WITHIN, MugObject
+from isp.sim.tasks.cabinet import CabinetTask, LongCabinetObject
+from isp.sim.tasks.coffee_d2 import POD_HALF_HEIGHT, CoffeeMachineObject, CoffeeMachineTask, CoffeePodObject
+from isp.sim.tasks.mug_cleanup_d1 import UPRIGHT_WITHIN, MugObject
+from isp.sim.tasks.tabletop import Placement
 
 BASE_FRONT = 0.08  # m the base plate is lengthened by, towards the machine's +y
 POD_X, POD_Y = (-0.03, 0.03), (-0.05, 0.03)  # pod range about the drawer's bottom plate (plate frame)

@@ -1,8 +1,8 @@
 """MimicGen's Kitchen D1, rebuilt asset-free on robosuite 1.5: turn the stove on, put the pot on the
 stove, put the bread into the pot, move the pot to the serving region, turn the stove off. A
-:class:`isp.sim.tabletop.TabletopTask` (arena, samplers, pose sensors, reward) whose stove, switch and
+:class:`isp.sim.tasks.tabletop.TabletopTask` (arena, samplers, pose sensors, reward) whose stove, switch and
 serving region are fixed bodies with randomised poses (episode task state, as the cabinet of
-:mod:`isp.sim.cabinet`).
+:mod:`isp.sim.tasks.cabinet`).
 
 Objects (primitive geoms only; sizes are half-lengths in metres; MimicGen's object names, so that its
 contact checks name the same geoms):
@@ -65,7 +65,7 @@ from robosuite.utils.mjcf_utils import CustomMaterial, find_elements, new_elemen
 from robosuite.utils.observables import sensor
 
 from isp.errors import ConfigError
-from isp.sim.tabletop import Placement, TabletopTask, add_materials, composite_kwargs, set_yaw_pose, textured, yaw_pose
+from isp.sim.tasks.tabletop import Placement, TabletopTask, add_materials, composite_kwargs, set_yaw_pose, textured, yaw_pose
 
 IDENTITY = (1.0, 0.0, 0.0, 0.0)
 _ALONG_Y = (float(np.cos(np.pi / 4)), float(np.sin(np.pi / 4)), 0.0, 0.0)  # cylinder axis z -> y

@@ -17,7 +17,7 @@ from collections.abc import Iterator
 import numpy as np
 
 from isp.sim.experts.base import CLOSE, Move, rotation_angle, yaw_of
-from isp.sim.experts.tasks import PrimitiveExpert
+from isp.sim.experts.primitives import PrimitiveExpert
 
 
 def _rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -1,8 +1,8 @@
 """Scripted expert of CoffeePreparation D1: mug onto the machine's base, lid open, drawer open, pod
 into the holder, lid closed.
 
-Frames as in Coffee D2 (:mod:`isp.sim.experts.coffee_expert`: the holder towards the machine's +y, the
-lid's hinge along its x axis) and HammerCleanup (:mod:`isp.sim.experts.hammer_expert`: the drawer
+Frames as in Coffee D2 (:mod:`isp.sim.experts.coffee_d2`: the holder towards the machine's +y, the
+lid's hinge along its x axis) and HammerCleanup (:mod:`isp.sim.experts.hammer_cleanup_d1`: the drawer
 pulled out along the cabinet's -y, which faces the table's centre here). The hand always points down
 (leaning a little near the robot's base, as in HammerCleanup). The plan:
 
@@ -29,10 +29,10 @@ from collections.abc import Generator, Iterator
 import numpy as np
 
 from isp.sim.experts.base import CLOSE, OPEN, Move, down, wrap, yaw_of
-from isp.sim.experts.coffee_expert import CoffeeExpert
-from isp.sim.experts.mug_expert import MugCleanupExpert
-from isp.sim.tasks_coffee import BASE_HALF, BASE_POS, LID_HALF, LID_POS, POD_HALF_HEIGHT
-from isp.sim.tasks_mug import MUG_HALF_HEIGHT
+from isp.sim.experts.coffee_d2 import CoffeeExpert
+from isp.sim.experts.mug_cleanup_d1 import MugCleanupExpert
+from isp.sim.tasks.coffee_d2 import BASE_HALF, BASE_POS, LID_HALF, LID_POS, POD_HALF_HEIGHT
+from isp.sim.tasks.mug_cleanup_d1 import MUG_HALF_HEIGHT
 
 PLATE_TOP = BASE_POS[2] + BASE_HALF[2]  # machine frame
 HINGE_Y, HINGE_Z = LID_POS[1] - LID_HALF[1], LID_POS[2]  # machine frame

@@ -15,16 +15,16 @@ from collections.abc import Generator, Iterator
 import numpy as np
 
 from isp.sim.experts.base import CLOSE, Move, closest_symmetric_yaw, rot_z, wrap, yaw_of
-from isp.sim.experts.hammer_expert import (
+from isp.sim.experts.cabinet import (
     BOTTOM_TOP,
     INTERIOR_BACK,
     INTERIOR_FRONT,
     INTERIOR_HALF_WIDTH,
     ROOF_FRONT,
     WALL_TOP,
-    HammerCleanupExpert,
 )
-from isp.sim.tasks_mug import HANDLE_REACH, MUG_HALF_HEIGHT, MUG_RADIUS
+from isp.sim.experts.hammer_cleanup_d1 import HammerCleanupExpert
+from isp.sim.tasks.mug_cleanup_d1 import HANDLE_REACH, MUG_HALF_HEIGHT, MUG_RADIUS
 
 
 class MugCleanupExpert(HammerCleanupExpert):

@@ -23,7 +23,7 @@ from __future__ import annotations
 import numpy as np
 from robosuite.models.objects import CompositeObject, MujocoObject
 
-from isp.sim.tabletop import Placement, TabletopTask, textured
+from isp.sim.tasks.tabletop import Placement, TabletopTask, textured
 
 LOW_FRICTION = (0.3, 5e-3, 1e-4)  # needle bar and ring: slides through easily
 

@@ -28,7 +28,7 @@ import numpy as np
 from robosuite.models.objects import CompositeObject, MujocoObject
 from robosuite.utils.mjcf_utils import CustomMaterial
 
-from isp.sim.tabletop import Placement, TabletopTask, textured
+from isp.sim.tasks.tabletop import Placement, TabletopTask, textured
 
 # (lower voxel corner, upper voxel corner), integer voxel indices (x, y, z) in the piece's bounding box
 Block = tuple[tuple[int, int, int], tuple[int, int, int]]

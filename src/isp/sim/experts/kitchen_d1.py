@@ -28,8 +28,8 @@ from collections.abc import Iterator
 import numpy as np
 
 from isp.sim.experts.base import CLOSE, OPEN, Move, closest_symmetric_yaw, gripper_yaw, wrap, yaw_of
-from isp.sim.experts.hammer_expert import HammerCleanupExpert
-from isp.sim.tasks_kitchen import (
+from isp.sim.experts.hammer_cleanup_d1 import HammerCleanupExpert
+from isp.sim.tasks.kitchen_d1 import (
     BREAD_HALF,
     BURNER_HALF,
     BURNER_Z,

@@ -18,7 +18,7 @@ further out), with a longer drawer: the bottom plate 0.08 x 0.12 x 0.008 reachin
 forward, low side rails (0.008 x 0.114 x 0.008) instead of walls, and the front panel and handle
 0.06 further out. Its drawer stops about 0.198 m out.
 
-``CabinetTask``: a :class:`isp.sim.tabletop.TabletopTask` with the cabinet under the name ``cabinet``.
+``CabinetTask``: a :class:`isp.sim.tasks.tabletop.TabletopTask` with the cabinet under the name ``cabinet``.
 The cabinet is a fixed body, so its pose is part of the model, not of the MuJoCo state: it is drawn
 from ``env.rng`` at every reset (its base at the task's ``CABINET_Z``) and exposed through
 :meth:`CabinetTask.episode_task_state`; sensors ``drawer_handle_pos`` and ``drawer_joint_pos``.
@@ -34,7 +34,7 @@ from robosuite.utils.mjcf_utils import find_elements, new_element
 from robosuite.utils.observables import sensor
 
 from isp.errors import ConfigError
-from isp.sim.tabletop import TabletopTask, composite, set_yaw_pose, textured, yaw_pose
+from isp.sim.tasks.tabletop import TabletopTask, composite, set_yaw_pose, textured, yaw_pose
 
 # (name, half size, position) of the housing's boxes, in the cabinet frame
 HOUSING_BOXES = (

@@ -16,7 +16,7 @@ from collections.abc import Iterator
 import numpy as np
 
 from isp.sim.experts.base import Move, yaw_of
-from isp.sim.experts.tasks import PrimitiveExpert
+from isp.sim.experts.primitives import PrimitiveExpert
 
 # heights (m) of grasp points above a piece's body origin (the centre of its bounding box)
 RIDGE_GRASP = 0.031  # piece 1's ridge spans -0.017..+0.051; the palm is 0.031 above the grip site

@@ -1,5 +1,5 @@
 """MimicGen's MugCleanup D1, rebuilt asset-free on robosuite 1.5: open the drawer, put the mug in upright,
-close the drawer. A :class:`isp.sim.cabinet.CabinetTask` (the drawer cabinet as a fixed body whose pose
+close the drawer. A :class:`isp.sim.tasks.cabinet.CabinetTask` (the drawer cabinet as a fixed body whose pose
 is episode task state; arena, samplers, pose sensors, reward from the tabletop base).
 
 Objects (primitive geoms only; sizes are half-lengths in metres):
@@ -11,7 +11,7 @@ Objects (primitive geoms only; sizes are half-lengths in metres):
   condim 4 (a cylinder held between two pads touches each at one point: without torsional friction it
   swings about the finger axis).
 * cabinet (``DrawerObject``): MimicGen's drawer cabinet rebuilt from boxes
-  (:class:`isp.sim.cabinet.CabinetObject`, the one of HammerCleanup).
+  (:class:`isp.sim.tasks.cabinet.CabinetObject`, the one of HammerCleanup).
 
 Scene (MimicGen's): table 0.8 x 0.8 x 0.05 at (0, 0, 0.8), friction (1, 0.005, 1e-4). Initial state
 of D1 (uniform, relative to the table top): the cabinet at x in [-0.15, 0.05], y in [0.25, 0.35],
@@ -34,8 +34,8 @@ from __future__ import annotations
 import numpy as np
 from robosuite.models.objects import CompositeObject, MujocoObject
 
-from isp.sim.cabinet import CabinetObject, CabinetTask
-from isp.sim.tabletop import Placement, textured
+from isp.sim.tasks.cabinet import CabinetObject, CabinetTask
+from isp.sim.tasks.tabletop import Placement, textured
 
 MUG_RADIUS, MUG_WALL, MUG_HALF_HEIGHT = 0.028, 0.003, 0.032
 HANDLE_REACH = 0.043  # m from the mug's axis to the handle bar's outer face (along the mug's +x)

@@ -1,6 +1,6 @@
 """Scripted expert of Coffee D2: put the pod into the holder, then close the lid.
 
-Frames: the machine's frame (see :mod:`isp.sim.tasks_coffee`): the holder lies towards the machine's
+Frames: the machine's frame (see :mod:`isp.sim.tasks.coffee_d2`): the holder lies towards the machine's
 +y, the lid's hinge runs along its x axis. The hand always points down. The plan:
 
 1. rise clear of the machine (the hand starts just above it), go over the pod, grasp it by its rim
@@ -21,8 +21,8 @@ from collections.abc import Iterator
 import numpy as np
 
 from isp.sim.experts.base import CLOSE, Move, down, gripper_yaw, wrap, yaw_of
-from isp.sim.experts.tasks import PrimitiveExpert
-from isp.sim.tasks_coffee import HOLDER_HALF_HEIGHT, LID_HALF, LID_POS, POD_HALF_HEIGHT
+from isp.sim.experts.primitives import PrimitiveExpert
+from isp.sim.tasks.coffee_d2 import HOLDER_HALF_HEIGHT, LID_HALF, LID_POS, POD_HALF_HEIGHT
 
 
 class CoffeeExpert(PrimitiveExpert):

@@ -1,5 +1,5 @@
 """MimicGen's HammerCleanup D1, rebuilt asset-free on robosuite 1.5: open a drawer, put the hammer in,
-close the drawer. A :class:`isp.sim.cabinet.CabinetTask` (the drawer cabinet as a fixed body whose pose
+close the drawer. A :class:`isp.sim.tasks.cabinet.CabinetTask` (the drawer cabinet as a fixed body whose pose
 is episode task state; arena, samplers, pose sensors, reward from the tabletop base).
 
 Objects (primitive geoms only; sizes are half-lengths in metres):
@@ -8,7 +8,7 @@ Objects (primitive geoms only; sizes are half-lengths in metres):
   0.012 and length in [0.045, 0.05], head density ratio 1). Its sizes, density and friction are
   drawn once from the environment's generator when the model is built (seeded by ``seed=``, so
   every process builds the same hammer); which way its head faces is drawn at every reset.
-* cabinet: MimicGen's drawer cabinet rebuilt from boxes (:class:`isp.sim.cabinet.CabinetObject`).
+* cabinet: MimicGen's drawer cabinet rebuilt from boxes (:class:`isp.sim.tasks.cabinet.CabinetObject`).
 
 Scene (MimicGen's): table 0.8 x 0.8 x 0.05 at (-0.2, 0, 0.9), table friction (0.6, 0.005, 1e-4).
 Initial state of D1 (uniform, relative to the table offset): the hammer at x in [-0.2, 0.2], y in
@@ -23,8 +23,8 @@ from __future__ import annotations
 import numpy as np
 from robosuite.models.objects import HammerObject, MujocoObject
 
-from isp.sim.cabinet import CabinetObject, CabinetTask
-from isp.sim.tabletop import Placement
+from isp.sim.tasks.cabinet import CabinetObject, CabinetTask
+from isp.sim.tasks.tabletop import Placement
 
 
 class HammerCleanup_D1(CabinetTask):
