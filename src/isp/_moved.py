@@ -35,6 +35,11 @@ RENAMED: dict[str, str] = {
     "isp.sim.experts.mug_expert": "isp.sim.experts.mug_cleanup_d1",
     "isp.sim.experts.coffee_preparation_expert": "isp.sim.experts.coffee_preparation_d1",
     "isp.sim.experts.kitchen_expert": "isp.sim.experts.kitchen_d1",
+    # cli_<command>.py for every command of `isp`
+    "isp.data.cli": "isp.data.cli_data",
+    "isp.sim.cli": "isp.sim.cli_generate",
+    "isp.sim.cli_convert": "isp.sim.cli_convert_delta",
+    "isp.serve.cli": "isp.serve.cli_serve",
 }
 
 #: old module -> where its parts went (importing it raises ImportError with this)

@@ -1,4 +1,5 @@
-"""The ``isp`` command. Thin: each sub-command lives in the module of its area, which provides
+"""The ``isp`` command. Thin: each sub-command lives in the module of its area, named
+``cli_<command>.py`` (``isp generate`` in ``isp/sim/cli_generate.py``), which provides
 ``add_arguments(parser)`` and ``run(args) -> int``.
 
 An :class:`isp.errors.ISPError` is printed as one line (``isp: error: ...``) with exit status 2.
@@ -14,15 +15,15 @@ from isp.errors import ISPError
 
 # sub-command -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
-    "data": ("isp.data.cli", "inspect and validate datasets (robomimic HDF5 files, LeRobot directories)"),
+    "data": ("isp.data.cli_data", "inspect and validate datasets (robomimic HDF5 files, LeRobot directories)"),
     "export": ("isp.data.cli_export", "convert a robomimic HDF5 file to a LeRobot dataset directory, or back"),
-    "generate": ("isp.sim.cli", "generate scripted-expert demonstrations in simulation"),
+    "generate": ("isp.sim.cli_generate", "generate scripted-expert demonstrations in simulation"),
     "train": ("isp.train.cli_train", "train a policy on a dataset"),
     "eval": ("isp.train.cli_eval", "evaluate a checkpoint in simulation"),
     "quickstart": ("isp.train.cli_quickstart", "generate demos, train a small ISP policy, evaluate, report"),
     "study": ("isp.train.cli_study", "a grid of method x task x demos x seed: train, evaluate, tabulate"),
-    "serve": ("isp.serve.cli", "serve a checkpoint to a robot over the network"),
-    "convert-delta": ("isp.sim.cli_convert", "convert a delta-action robomimic/MimicGen file to absolute actions by replaying its states"),
+    "serve": ("isp.serve.cli_serve", "serve a checkpoint to a robot over the network"),
+    "convert-delta": ("isp.sim.cli_convert_delta", "convert a delta-action robomimic/MimicGen file to absolute actions by replaying its states"),
 }
 
 

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import argparse
 
-from isp.data.cli import _features
+from isp.data.cli_data import _features
 from isp.data.config import DataConfig
 from isp.errors import ConfigError
 
