@@ -1,39 +1,19 @@
-"""A dataset opened for decoding: its episodes' names and lengths, image size, image convention
-and a reader of one episode's values; one shape for robomimic HDF5 files and LeRobot directories."""
+"""A dataset opened for decoding (:func:`open_source`): an HDF5 file read here, a LeRobot directory by
+:mod:`isp.data.lerobot.source`, both as an :class:`isp.data.episodes.EpisodeSource`; and what a
+dataset stores beside its episodes (``env_args``, the LeRobot feature mapping)."""
 
 from __future__ import annotations
 
 import contextlib
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Iterator
+from typing import Iterator
 
 import numpy as np
 
 from isp.data.config import DataConfig
 from isp.data.convention import image_convention
+from isp.data.episodes import EpisodeSource, raise_first
 from isp.data.reader import open_hdf5, read_demo, scan_file, select_demos
-from isp.errors import DatasetError
-
-
-@dataclass
-class EpisodeSource:
-    """``read(i)`` -> values of episode ``i`` (float ``eef_pos``, ``eef_quat``, ``gripper_qpos``,
-    ``action`` (L, 10) and ``image`` (L, H, W, 3) uint8 as stored), raising its first problem."""
-
-    path: str
-    image_key: str  # where the images are, for messages
-    names: list[str]
-    lengths: list[int]
-    image_hw: tuple[int, int]
-    convention: tuple[str, str]  # ("opencv" | "opengl", why)
-    read: Callable[[int], dict[str, np.ndarray]]
-
-
-def raise_first(problems: list[str], path: str) -> None:
-    if problems:
-        more = f" [and {len(problems) - 1} more problem(s): run `isp data check {path}`]" if len(problems) > 1 else ""
-        raise DatasetError(problems[0] + more)
 
 
 def is_lerobot(path: str | Path) -> bool:

@@ -16,5 +16,5 @@ On the robot (the server keeps the observation history; send only the latest fra
 Modules: ``protocol`` (msgpack wire format), ``server`` (asyncio WebSocket server), ``session``
 (per-robot agent state and frame checks), ``client`` (synchronous client), ``executor`` (fixed-rate
 chunk execution hiding latency), ``remote_agent`` / ``closed_loop`` (the simulator as the robot),
-``cli`` (``isp serve``). The camera pipeline is :mod:`isp.data.camera`.
+``cli_serve`` (``isp serve``). The camera pipeline is :mod:`isp.data.camera`.
 """

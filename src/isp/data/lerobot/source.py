@@ -1,4 +1,4 @@
-"""A LeRobot directory opened for decoding (:class:`isp.data.source.EpisodeSource`)."""
+"""A LeRobot directory opened for decoding (:class:`isp.data.episodes.EpisodeSource`)."""
 
 from __future__ import annotations
 
@@ -6,10 +6,10 @@ import numpy as np
 
 from isp.data.config import DataConfig
 from isp.data.convention import image_convention
+from isp.data.episodes import EpisodeSource, raise_first
 from isp.data.lerobot.mapping import FeatureMapping
 from isp.data.lerobot.meta import LeRobotMeta, read_meta
 from isp.data.lerobot.reader import TableCache, data_columns, joint_hint, read_episode, read_isp_meta, scan, select_episodes
-from isp.data.source import EpisodeSource, raise_first
 from isp.errors import ConfigError, DatasetError
 
 
