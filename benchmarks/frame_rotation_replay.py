@@ -28,7 +28,7 @@ from isp.policies.frame_rotation import FrameRotatedAgent, in_symmetry_group, pa
 from isp.sim.agents import ActionRecorder
 from isp.sim.env import make_env
 from isp.sim.evaluate import run_episode
-from isp.train.evaluation import checkpoint_camera, eval_env_kwargs
+from isp.train.checkpoint_eval import checkpoint_camera, eval_env_kwargs
 
 
 class FixedNoiseAgent(PolicyAgent):

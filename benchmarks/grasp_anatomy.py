@@ -37,7 +37,7 @@ from isp.policies.base import load_policy, read_checkpoint
 from isp.sim.env import make_env
 from isp.sim.experts import make_expert
 from isp.sim.experts.base import gripper_yaw, quat_wxyz_to_matrix, yaw_of
-from isp.train.evaluation import checkpoint_camera
+from isp.train.checkpoint_eval import checkpoint_camera
 
 
 def episode(env, agent: PolicyAgent, seed: int, horizon: int) -> dict:

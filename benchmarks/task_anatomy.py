@@ -23,7 +23,7 @@ from isp.policies.base import load_policy, read_checkpoint
 from isp.sim.env import make_env
 from isp.sim.agents import ExpertAgent
 from isp.sim.stages import TASK_STAGES, StageFunction, task_stages
-from isp.train.evaluation import checkpoint_camera
+from isp.train.checkpoint_eval import checkpoint_camera
 
 
 def episode(env, agent, names: tuple[str, ...], stage: StageFunction, seed: int, horizon: int) -> dict:

@@ -40,6 +40,10 @@ RENAMED: dict[str, str] = {
     "isp.sim.cli": "isp.sim.cli_generate",
     "isp.sim.cli_convert": "isp.sim.cli_convert_delta",
     "isp.serve.cli": "isp.serve.cli_serve",
+    # train: names that say what each module holds
+    "isp.train.checkpoints": "isp.train.checkpoint_dirs",
+    "isp.train.checkpointing": "isp.train.resume",
+    "isp.train.evaluation": "isp.train.checkpoint_eval",
 }
 
 #: old module -> where its parts went (importing it raises ImportError with this)

@@ -27,7 +27,7 @@ def test_the_repository_ships_the_quick_start_policy():
 @pytest.mark.parametrize("directory", SHIPPED, ids=lambda p: p.name)
 def test_shipped_policy_matches_its_card_and_acts(directory):
     from isp.sim.env import make_env
-    from isp.train.evaluation import checkpoint_camera, episode_seeded_agent
+    from isp.train.checkpoint_eval import checkpoint_camera, episode_seeded_agent
 
     card = json.loads((directory / CARD).read_text())
     assert directory.name == f"{card['task']}-{card['policy']}"
@@ -59,7 +59,7 @@ def test_seed_ranges():
 def test_export_writes_the_policy_and_a_card_read_from_the_run(tmp_path):
     from isp.sim.generate import generate
     from isp.train.config import build_run_config
-    from isp.train.evaluation import evaluate_checkpoint, write_results
+    from isp.train.checkpoint_eval import evaluate_checkpoint, write_results
     from isp.train.trainer import train
 
     data = tmp_path / "lift.hdf5"

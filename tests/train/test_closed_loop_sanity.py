@@ -31,7 +31,7 @@ from isp.sim.evaluate import evaluate
 from isp.sim.generate import demo_seeds, generate
 from isp.sim.tasks import task_spec
 from isp.train.config import build_run_config
-from isp.train.evaluation import LoadedAgentFactory, checkpoint_camera
+from isp.train.checkpoint_eval import LoadedAgentFactory, checkpoint_camera
 from isp.train.trainer import train
 
 N_DEMOS = 5

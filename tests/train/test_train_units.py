@@ -15,7 +15,7 @@ import trainhelpers  # noqa: F401  (registers tiny_diffusion)
 
 from isp.errors import CheckpointError, ConfigError, ISPError
 from isp.policies.config import PolicyConfig
-from isp.train.checkpoints import TopK
+from isp.train.checkpoint_dirs import TopK
 from isp.train.config import (
     RunConfig,
     TrainConfig,
@@ -156,7 +156,7 @@ def test_checkpoint_agent_factory_is_picklable_and_builds_a_working_agent(tmp_pa
     import pickle
 
     from isp.policies.base import make_policy
-    from isp.train.evaluation import CheckpointAgentFactory
+    from isp.train.checkpoint_eval import CheckpointAgentFactory
 
     make_policy("tiny_diffusion").save_pretrained(tmp_path / "ckpt")
     factory = pickle.loads(pickle.dumps(CheckpointAgentFactory(str(tmp_path / "ckpt"))))
@@ -173,7 +173,7 @@ def test_evaluation_agents_sample_with_the_episode_seed(tmp_path):
     """The runner binds each episode's seed before reset: the same episode gets the same sampling
     noise whatever torch's global generator holds (workers see episodes in any order)."""
     from isp.policies.base import make_policy
-    from isp.train.evaluation import CheckpointAgentFactory, LoadedAgentFactory
+    from isp.train.checkpoint_eval import CheckpointAgentFactory, LoadedAgentFactory
 
     policy = make_policy("tiny_diffusion")
     policy.save_pretrained(tmp_path / "ckpt")

@@ -85,7 +85,7 @@ def resolve_task(metadata: dict, task: str | None) -> str:
 
 def run(args: argparse.Namespace) -> int:
     from isp.policies.frame_rotation import parse_frame_rotation, rotation_file_name
-    from isp.train.evaluation import evaluate_checkpoint, write_results
+    from isp.train.checkpoint_eval import evaluate_checkpoint, write_results
 
     for name in ("episodes", "workers"):
         if getattr(args, name) < 1:

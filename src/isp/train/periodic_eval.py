@@ -60,7 +60,7 @@ class Rollouts:
 def plan_rollouts(train: TrainConfig, data_path: str | os.PathLike, n_demos: int, say: Callable[[str], None]) -> Rollouts:
     """The rollouts of a run: ``train.eval_task`` (checked even when rollouts are off) or the task of
     the dataset's environment, with the dataset's camera and image size when it was recorded there."""
-    from isp.train.evaluation import eval_env_kwargs
+    from isp.train.checkpoint_eval import eval_env_kwargs
 
     env_name = dataset_env_name(data_path)
     task = _rollout_task(train, env_name, say)
@@ -169,10 +169,10 @@ class PeriodicEval:
 
     def run_rollouts(self, epoch_label: int, metadata: dict[str, Any]) -> dict[str, Any] | None:
         """Rollouts of the deploy policy after epoch ``epoch_label`` (1-based) on rank 0 (its
-        :func:`~isp.train.evaluation.evaluate_agent` summary); None on the others, which wait."""
+        :func:`~isp.train.checkpoint_eval.evaluate_agent` summary); None on the others, which wait."""
         result = None
         if self.ctx.is_main:
-            from isp.train.evaluation import (
+            from isp.train.checkpoint_eval import (
                 LoadedAgentFactory,
                 evaluate_agent,
                 evaluate_checkpoint,

@@ -76,7 +76,7 @@ def card_facts(run_dir: Path, checkpoint: Path, evaluation: dict[str, Any]) -> d
     records = read_metrics(run_dir)
     if Path(evaluation.get("checkpoint", "")).resolve() != checkpoint.resolve():
         raise ConfigError(f"the evaluation is of {evaluation.get('checkpoint')}, not of {checkpoint}")
-    from isp.train.evaluation import eval_env_kwargs
+    from isp.train.checkpoint_eval import eval_env_kwargs
 
     dataset = Path(config["data"]["path"])
     seeds = demo_seeds(dataset, config["data"]["n_demos"])

@@ -23,7 +23,7 @@ from pathlib import Path
 
 from isp.atomic import atomic_write_text, read_json
 from isp.errors import CheckpointError, ConfigError
-from isp.train.checkpoints import LATEST
+from isp.train.checkpoint_dirs import LATEST
 from isp.train.config import RUNTIME_KEYS, RunConfig
 
 CONFIG_FILE = "config.json"

@@ -126,7 +126,7 @@ def save_state(directory: str | Path, state: dict[str, Any]) -> None:
     """Write ``state`` as ``training_state.safetensors`` + ``training_state.json`` in ``directory``.
 
     Each file is written atomically; callers that need the pair to change together write into
-    a fresh directory (see :mod:`isp.train.checkpoints`).
+    a fresh directory (see :mod:`isp.train.checkpoint_dirs`).
     """
     directory = Path(directory)
     skeleton, tensors = flatten_state(state)

@@ -241,7 +241,7 @@ def _latest_state(run_dir: Path) -> dict[str, Any] | None:
 
 def best_checkpoint(run_dir: Path, step: int) -> Path | None:
     """The checkpoint a run kept from step ``step`` (a top-k ``best-*`` one, else ``latest``), or None."""
-    from isp.train.checkpoints import BEST_PREFIX, LATEST, checkpoint_metadata
+    from isp.train.checkpoint_dirs import BEST_PREFIX, LATEST, checkpoint_metadata
     from isp.train.rundir import CHECKPOINTS, CONFIG_FILE
 
     root = run_dir / CHECKPOINTS
@@ -287,15 +287,15 @@ def frame_rotation_successes(spec: StudySpec, run_dir: Path, record: dict[str, A
                              say: Callable[[str], None]) -> dict[str, float | None]:
     """Success of a finished cell's best checkpoint (``record``'s) in each of ``spec.frame_rotations``,
     on the cell's own evaluation episodes: read from :func:`frame_rotation_path`, or evaluated there
-    first (an :func:`isp.train.evaluation.write_results` file); None for a cell never evaluated."""
+    first (an :func:`isp.train.checkpoint_eval.write_results` file); None for a cell never evaluated."""
     if not spec.frame_rotations or record["best_step"] is None:
         return dict.fromkeys(spec.frame_rotations)
     if record["best_checkpoint"] is None:
         raise CheckpointError(f"{run_dir}: the checkpoint of its best evaluation (step {record['best_step']}) "
                               "was not kept; the frame rotations need it")
     from isp.policies.frame_rotation import parse_frame_rotation
-    from isp.train.checkpoints import checkpoint_metadata
-    from isp.train.evaluation import evaluate_checkpoint, write_results
+    from isp.train.checkpoint_dirs import checkpoint_metadata
+    from isp.train.checkpoint_eval import evaluate_checkpoint, write_results
     from isp.train.rundir import CHECKPOINTS, CONFIG_FILE
 
     checkpoint = run_dir / CHECKPOINTS / record["best_checkpoint"]

@@ -12,7 +12,7 @@ batches already trained).
 
 The pieces: :mod:`~isp.train.run_data` (datasets and loaders), :mod:`~isp.train.learner` (policy,
 EMA, optimiser, schedule), :mod:`~isp.train.periodic_eval` (validation loss, action error and
-rollouts, under saved-and-restored RNG states), :mod:`~isp.train.checkpointing`
+rollouts, under saved-and-restored RNG states), :mod:`~isp.train.resume`
 (``checkpoints/latest`` and resuming), :mod:`~isp.train.console` (messages and progress bar),
 :mod:`~isp.train.metrics` and :mod:`~isp.train.report` (logs and ``report.md``).
 """
@@ -35,8 +35,8 @@ from isp.atomic import atomic_write_text
 from isp.errors import CheckpointError, ConfigError, ISPError
 from isp.policies.base import Policy
 from isp.train import distributed as dist_utils
-from isp.train.checkpoints import LATEST, TopK
-from isp.train.checkpointing import Counters, restore_latest, save_latest
+from isp.train.checkpoint_dirs import LATEST, TopK
+from isp.train.resume import Counters, restore_latest, save_latest
 from isp.train.config import RunConfig
 from isp.train.console import Console
 from isp.train.learner import LossModule, build_learner, plan_steps, seed_everything

@@ -1,4 +1,4 @@
-"""The trainer's ``checkpoints/latest``: writing it, and restoring a run from it.
+"""Resuming a run: the trainer's ``checkpoints/latest`` written with all a resumed run needs, and restored.
 
 A checkpoint holds the :class:`~isp.train.learner.Learner` (raw weights, optimiser, scheduler,
 EMA), the RNG states of every process (torch, numpy, python; gathered on rank 0) and the
@@ -18,7 +18,7 @@ import torch
 from isp.errors import CheckpointError
 from isp.policies.base import Policy, read_checkpoint
 from isp.train import distributed as dist_utils
-from isp.train.checkpoints import LATEST, TopK, write_checkpoint
+from isp.train.checkpoint_dirs import LATEST, TopK, write_checkpoint
 from isp.train.learner import Learner, seed_everything
 from isp.train.metrics import truncate_metrics
 from isp.train.rundir import CHECKPOINTS, latest_checkpoint
