@@ -21,76 +21,18 @@ project's rotation-compatible position normaliser instead of per-dimension mean/
 
 from __future__ import annotations
 
-import dataclasses
 import math
-from typing import Any, ClassVar
+from typing import Any
 
 import torch
 from torch import nn
 
-from isp.errors import ConfigError
 from isp.geometry.actions import ACTION_DIM, ROT6D
 from isp.geometry.rotations import matrix_to_rot6d, rot6d_to_matrix
 from isp.nn.resnet import ResNet18Backbone
+from isp.policies.act_config import ACTConfig
 from isp.policies.base import Policy, register_policy
-from isp.policies.config import PolicyConfig
 from isp.policies.diffusion_policy import PROPRIO_DIM, proprio_features
-
-
-@dataclasses.dataclass
-class ACTConfig(PolicyConfig):
-    """ACT sizes (defaults: the ACT paper; horizon/steps as in EquiDiff's MimicGen ACT runs).
-
-    Attributes:
-        hidden_dim, nheads, dim_feedforward, dropout: transformer width, heads, MLP size, dropout.
-        enc_layers, dec_layers: layers of the policy's transformer encoder and decoder.
-        vae_enc_layers: layers of the CVAE encoder (training only).
-        latent_dim: size of the style variable z.
-        kl_weight: beta of the KL term.
-        resnet_width: channels of the first ResNet-18 stage.
-        temporal_ensemble: average overlapping chunks at inference (then call ``reset()`` per episode).
-        ensemble_decay: m in the weights exp(-m i).
-    """
-
-    presets: ClassVar[dict[str, dict[str, Any]]] = {
-        "tiny": {
-            "hidden_dim": 32,
-            "nheads": 2,
-            "dim_feedforward": 64,
-            "enc_layers": 1,
-            "dec_layers": 1,
-            "vae_enc_layers": 1,
-            "latent_dim": 8,
-            "resnet_width": 8,
-        },
-    }
-
-    n_obs_steps: int = 1
-    horizon: int = 10
-    n_action_steps: int = 10
-    hidden_dim: int = 512
-    nheads: int = 8
-    dim_feedforward: int = 3200
-    dropout: float = 0.1
-    enc_layers: int = 4
-    dec_layers: int = 7
-    vae_enc_layers: int = 4
-    latent_dim: int = 32
-    kl_weight: float = 10.0
-    resnet_width: int = 64
-    temporal_ensemble: bool = False
-    ensemble_decay: float = 0.01
-
-    def __post_init__(self) -> None:
-        super().__post_init__()
-        if self.hidden_dim % self.nheads:
-            raise ConfigError(f"hidden_dim ({self.hidden_dim}) must be divisible by nheads ({self.nheads})")
-        if self.hidden_dim % 4:
-            raise ConfigError(f"hidden_dim ({self.hidden_dim}) must be divisible by 4 (2-D sine positions)")
-        if self.n_obs_steps - 1 + self.n_action_steps > self.horizon:
-            raise ConfigError(
-                f"n_obs_steps - 1 + n_action_steps ({self.n_obs_steps - 1 + self.n_action_steps}) must be <= horizon ({self.horizon})"
-            )
 
 
 def sine_positions_1d(n: int, dim: int) -> torch.Tensor:

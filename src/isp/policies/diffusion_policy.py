@@ -10,16 +10,14 @@ its only source of rotation robustness.
 
 from __future__ import annotations
 
-import dataclasses
-from typing import Any, ClassVar
-
 import torch
 
 from isp.geometry.actions import ACTION_DIM
 from isp.geometry.rotations import matrix_to_rot6d, quat_to_matrix
 from isp.nn.resnet import ResNetImageEncoder
 from isp.policies.base import register_policy
-from isp.policies.diffusion import CPU_OBSERVATION, DiffusionConfig, DiffusionPolicyBase
+from isp.policies.diffusion import DiffusionPolicyBase
+from isp.policies.diffusion_policy_config import DiffusionPolicyConfig
 
 PROPRIO_DIM = 11
 
@@ -39,50 +37,6 @@ def encode_images(encoder: ResNetImageEncoder, image: torch.Tensor) -> torch.Ten
 def image_encoder_for(config: DiffusionPolicyConfig) -> ResNetImageEncoder:
     """The ResNet-18 image encoder of a config's ``image_feature_dim``, ``resnet_width``, ``num_keypoints``."""
     return ResNetImageEncoder(config.image_feature_dim, config.resnet_width, config.num_keypoints)
-
-
-_TINY: dict[str, Any] = {
-    "down_dims": (32, 64, 128),
-    "step_embed_dim": 32,
-    "resnet_width": 8,
-    "num_keypoints": 8,
-    "image_feature_dim": 16,
-}
-
-
-# CPU-scale learning: tiny's sizes, whole 48 px frames (no crop, as isp_so2 small), the clean chunk as
-# the target (on 5 lift demos, 1,500 steps: open-loop position error 52 mm -> 10 mm, gripper sign
-# 73% -> 99%)
-_SMALL: dict[str, Any] = {**_TINY, "image_shape": (3, 48, 48), "prediction_type": "sample"}
-
-
-@dataclasses.dataclass
-class DiffusionPolicyConfig(DiffusionConfig):
-    """Diffusion Policy sizes (defaults: the U-Net of the paper's comparison, 256/512/1024).
-
-    Attributes:
-        down_dims (from DiffusionConfig): 256/512/1024; the "large" preset has 512/1024/2048.
-        resnet_width: channels of the first ResNet-18 stage (64 = the standard ResNet-18).
-        num_keypoints: spatial-softmax keypoints K.
-        image_feature_dim: image feature size per observation step.
-        action_frame (from DiffusionConfig): "gripper" for the delta-control row of Appendix G
-            (``--preset delta``).
-    """
-
-    presets: ClassVar[dict[str, dict[str, Any]]] = {
-        "large": {"down_dims": (512, 1024, 2048)},
-        "delta": {"action_frame": "gripper"},  # the paper's Appendix G row: chunks relative to the gripper
-        "tiny": _TINY,
-        "small": _SMALL,
-        # isp_so2/isp_so3 "cpu"'s observation and actions: one step without the hand's position, the
-        # chunk relative to the current pose (absolute targets cannot be told without the position:
-        # 26% and 36% on lift, val position error 45 mm, training seeds 0 and 1), 8 DDIM steps
-        "cpu": {**_SMALL, **CPU_OBSERVATION},
-    }
-
-    resnet_width: int = 64
-    num_keypoints: int = 32
-    image_feature_dim: int = 64
 
 
 @register_policy

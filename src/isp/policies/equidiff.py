@@ -21,9 +21,6 @@ replaced by the invariant one, as the eye-in-hand comparison requires.
 
 from __future__ import annotations
 
-import dataclasses
-from typing import Any, ClassVar
-
 import torch
 from torch import nn
 
@@ -34,48 +31,14 @@ from isp.policies.base import register_policy
 from isp.policies.diffusion import DiffusionPolicyBase
 from isp.policies.diffusion_policy import (
     PROPRIO_DIM,
-    DiffusionPolicyConfig,
     encode_images,
     image_encoder_for,
     proprio_features,
 )
+from isp.policies.equidiff_config import EquiDiffConfig
 
 # 3-vector blocks of the proprioception [pos, c1, c2, gripper(2)] and of the action [pos, c1, c2, gripper]
 _VECTOR_BLOCKS = 3
-
-
-@dataclasses.dataclass
-class EquiDiffConfig(DiffusionPolicyConfig):
-    """EquiDiff sizes (defaults: the published MimicGen config).
-
-    Attributes:
-        group_order: N of the cyclic group C_N about world z.
-        down_dims: channels of the group-shared U-Net per level (512/1024/2048 as published;
-            preset "small": 256/512/1024).
-        action_embed_dim: channels of the lifted action per group element.
-        enc_hidden: observation feature size per group element and observation step.
-        kernel_size, n_groups, step_embed_dim: U-Net settings (DiffusionConfig's).
-        resnet_width, num_keypoints, image_feature_dim (DiffusionPolicyConfig's): the invariant
-            image encoder.
-    """
-
-    presets: ClassVar[dict[str, dict[str, Any]]] = {
-        "small": {"down_dims": (256, 512, 1024)},
-        "tiny": {
-            "down_dims": (32, 64, 128),
-            "step_embed_dim": 32,
-            "action_embed_dim": 16,
-            "enc_hidden": 16,
-            "resnet_width": 8,
-            "num_keypoints": 8,
-            "image_feature_dim": 16,
-        },
-    }
-
-    group_order: int = 8
-    down_dims: tuple[int, ...] = (512, 1024, 2048)
-    action_embed_dim: int = 64
-    enc_hidden: int = 128
 
 
 @register_policy
