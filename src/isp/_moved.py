@@ -44,6 +44,8 @@ RENAMED: dict[str, str] = {
     "isp.train.checkpoints": "isp.train.checkpoint_dirs",
     "isp.train.checkpointing": "isp.train.resume",
     "isp.train.evaluation": "isp.train.checkpoint_eval",
+    # policies: the sampler base beside the Diffusion Policy baseline
+    "isp.policies.diffusion": "isp.policies.diffusion_base",
 }
 
 #: old module -> where its parts went (importing it raises ImportError with this)

@@ -12,7 +12,7 @@ from isp.geometry.normalization import PositionNormalizer
 from isp.geometry.rotations import matrix_to_quat, random_rotations, rot6d_to_matrix
 from isp.nn.unet1d import ConditionalUnet1D
 from isp.policies.config import build_config, config_from_dict
-from isp.policies.diffusion import DiffusionConfig, DiffusionPolicyBase, make_scheduler
+from isp.policies.diffusion_base import DiffusionConfig, DiffusionPolicyBase, make_scheduler
 from isp.policies.ema import EMA
 from transfer_log import count_transfers
 

@@ -1,7 +1,7 @@
 """Helpers of the training tests: a small but real diffusion policy, data files and CLI runs.
 
 ``TinyDiffusion`` (registered as ``tiny_diffusion``) is a genuine DDPM policy on
-:class:`isp.policies.diffusion.DiffusionPolicyBase`: a strided convolution and a mean pool encode
+:class:`isp.policies.diffusion_base.DiffusionPolicyBase`: a strided convolution and a mean pool encode
 the (randomly cropped) image, an MLP on [image feature, proprio, noisy action, step embedding]
 predicts the noise. Its training loss uses the global torch RNG (crop, noise, timestep), so
 the resume test checks that RNG states are restored. It trains in milliseconds per step.
@@ -22,7 +22,7 @@ from torch import nn
 
 from isp.data.synthetic import write_robomimic_file
 from isp.policies.base import register_policy
-from isp.policies.diffusion import DiffusionConfig, DiffusionPolicyBase
+from isp.policies.diffusion_base import DiffusionConfig, DiffusionPolicyBase
 
 HERE = Path(__file__).resolve().parent
 REPO = HERE.parents[1]

@@ -1,7 +1,7 @@
 """The config of every diffusion policy, :class:`DiffusionConfig` (objective, noise schedule, sampler,
 U-Net sizes, action frame, what the encoder sees of the hand's position), its allowed values, and
 :data:`CPU_OBSERVATION`, what every ``cpu`` preset sees and predicts. The sampler and the policy base
-it configures are :mod:`isp.policies.diffusion`.
+it configures are :mod:`isp.policies.diffusion_base`.
 """
 
 from __future__ import annotations

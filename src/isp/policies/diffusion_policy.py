@@ -16,7 +16,7 @@ from isp.geometry.actions import ACTION_DIM
 from isp.geometry.rotations import matrix_to_rot6d, quat_to_matrix
 from isp.nn.resnet import ResNetImageEncoder
 from isp.policies.base import register_policy
-from isp.policies.diffusion import DiffusionPolicyBase
+from isp.policies.diffusion_base import DiffusionPolicyBase
 from isp.policies.diffusion_policy_config import DiffusionPolicyConfig
 
 PROPRIO_DIM = 11

@@ -28,7 +28,7 @@ from isp.geometry.actions import ACTION_DIM
 from isp.geometry.groups import cyclic_group_z
 from isp.nn.group_sampling import FrameDecoder, vectors_to_frames
 from isp.policies.base import register_policy
-from isp.policies.diffusion import DiffusionPolicyBase
+from isp.policies.diffusion_base import DiffusionPolicyBase
 from isp.policies.diffusion_policy import (
     PROPRIO_DIM,
     encode_images,

@@ -86,7 +86,7 @@ from isp.nn.sphere import (
 )
 from isp.nn.spherical_conv import S2Conv, SO3Activation, SO3Conv
 from isp.policies.base import register_policy
-from isp.policies.diffusion import DiffusionPolicyBase
+from isp.policies.diffusion_base import DiffusionPolicyBase
 from isp.policies.isp_config import ABLATIONS, IspConfig, IspSO2Config, IspSO3Config
 
 #: per element and observation step, the proprioception's local-frame lift: 2 gripper values, 3 vectors

@@ -1,5 +1,6 @@
-"""DDPM training and DDPM / DDIM sampling, or flow matching and its ODE sampling, around any network
-f_theta(O, x, k) of the observation, a noisy chunk and a step.
+"""The base of every diffusion policy (:class:`DiffusionPolicyBase`): DDPM training and DDPM / DDIM
+sampling, or flow matching and its ODE sampling, around any network f_theta(O, x, k) of the
+observation, a noisy chunk and a step. (The Diffusion Policy baseline is :mod:`isp.policies.diffusion_policy`.)
 
 Training (Ho et al.): for a normalised action chunk a0, noise eps ~ N(0, I) and a step
 k ~ U{0, ..., K-1},
