@@ -94,7 +94,7 @@ _PRESETS: dict[str, dict[str, Any]] = {"tiny": _TINY, "small": _SMALL, "cpu": _C
 
 @dataclasses.dataclass
 class IspConfig(DiffusionConfig):
-    """ISP sizes; the defaults are the paper's (reference.md section 2).
+    """ISP sizes; the defaults are the paper's (those of its published simulation code).
 
     Attributes:
         group: the symmetry group H, "I60" or "C<N>" (cyclic about world z).

@@ -1,6 +1,6 @@
 """Scripted-expert demonstrations written as a robomimic HDF5 file, in parallel and resumable.
 
-Layout (robomimic's, see reference.md section 5)::
+Layout (robomimic's HDF5 dataset format, as MimicGen ships it)::
 
     data                      attrs: env_args (JSON), total (steps over all demos)
     data/demo_<k>             attrs: num_samples, seed, and model-level task state (Square D2's peg)
