@@ -62,6 +62,16 @@ class DrawerExpert(PrimitiveExpert):
     def handle(self) -> np.ndarray:
         return np.array(self.sim.data.site_xpos[self.task.handle_site_id])
 
+    def drawer_frame(self) -> tuple[np.ndarray, np.ndarray]:
+        """(origin (3,), rotation (3, 3)) of the drawer's body in the world."""
+        task = self.task
+        return np.array(self.sim.data.body_xpos[task.drawer_body_id]), np.array(self.sim.data.body_xmat[task.drawer_body_id]).reshape(3, 3)
+
+    def in_drawer_frame(self, point: np.ndarray) -> np.ndarray:
+        """(3,) a world point in the drawer's frame."""
+        origin, rot = self.drawer_frame()
+        return rot.T @ (point - origin)
+
     # -------------------------------------------------------------- drawer
     def grasp_handle(self) -> Iterator[Move]:
         """The bar is fixed: over it (servoed: the open inner finger passes within 12 mm of the bar and

@@ -34,15 +34,7 @@ from isp.sim.experts.base import (
     wrap,
     yaw_of,
 )
-from isp.sim.experts.cabinet import (
-    BOTTOM_TOP,
-    INTERIOR_BACK,
-    INTERIOR_FRONT,
-    INTERIOR_HALF_WIDTH,
-    ROOF_FRONT,
-    WALL_TOP,
-    DrawerExpert,
-)
+from isp.sim.experts.cabinet import BOTTOM_TOP, INTERIOR_BACK, INTERIOR_FRONT, INTERIOR_HALF_WIDTH, ROOF_FRONT, WALL_TOP, DrawerExpert
 
 
 class HammerCleanupExpert(DrawerExpert):
@@ -112,9 +104,7 @@ class HammerCleanupExpert(DrawerExpert):
         q = task.drawer_qpos
         exposed_front, exposed_back = INTERIOR_FRONT, min(INTERIOR_BACK, ROOF_FRONT - q)
         centre_y = 0.5 * (exposed_front + exposed_back)
-        pos, rot = np.array(self.sim.data.body_xpos[task.drawer_body_id]), np.array(
-            self.sim.data.body_xmat[task.drawer_body_id]
-        ).reshape(3, 3)
+        pos, rot = self.drawer_frame()
         hammer = task.hammer
         half_thickness = hammer.head_halfsize  # the head is the hammer's thickest part (lying on its side)
         centre = pos + rot @ np.array([0.0, centre_y, BOTTOM_TOP + half_thickness + self.release_gap])
@@ -169,10 +159,7 @@ class HammerCleanupExpert(DrawerExpert):
     def hammer_inside(self) -> bool:
         """The hammer's origin within the drawer's inside (drawer frame), below its walls' tops."""
         pos, _ = self.hammer_pose()
-        task = self.task
-        origin = np.array(self.sim.data.body_xpos[task.drawer_body_id])
-        rot = np.array(self.sim.data.body_xmat[task.drawer_body_id]).reshape(3, 3)
-        local = rot.T @ (pos - origin)
+        local = self.in_drawer_frame(pos)
         return bool(abs(local[0]) < INTERIOR_HALF_WIDTH and INTERIOR_FRONT < local[1] < INTERIOR_BACK and local[2] < WALL_TOP)
 
     # -------------------------------------------------------------- plan

@@ -15,14 +15,7 @@ from collections.abc import Generator, Iterator
 import numpy as np
 
 from isp.sim.experts.base import CLOSE, Move, closest_symmetric_yaw, rot_z, wrap, yaw_of
-from isp.sim.experts.cabinet import (
-    BOTTOM_TOP,
-    INTERIOR_BACK,
-    INTERIOR_FRONT,
-    INTERIOR_HALF_WIDTH,
-    ROOF_FRONT,
-    WALL_TOP,
-)
+from isp.sim.experts.cabinet import BOTTOM_TOP, INTERIOR_BACK, INTERIOR_FRONT, INTERIOR_HALF_WIDTH, ROOF_FRONT, WALL_TOP
 from isp.sim.experts.hammer_cleanup_d1 import HammerCleanupExpert
 from isp.sim.tasks.mug_cleanup_d1 import HANDLE_REACH, MUG_HALF_HEIGHT, MUG_RADIUS
 
@@ -66,8 +59,7 @@ class MugCleanupExpert(HammerCleanupExpert):
         handle) centred over the drawer's exposed inside, ``release_gap`` above the bottom."""
         task = self.task
         exposed_back = min(INTERIOR_BACK, ROOF_FRONT - task.drawer_qpos)
-        pos = np.array(self.sim.data.body_xpos[task.drawer_body_id])
-        rot = np.array(self.sim.data.body_xmat[task.drawer_body_id]).reshape(3, 3)
+        pos, rot = self.drawer_frame()
         local = [0.0, 0.5 * (INTERIOR_FRONT + exposed_back), BOTTOM_TOP + MUG_HALF_HEIGHT + self.release_gap]
         handle = rot_z(turn) @ self.mug_pose()[1][:, 0]
         handle[2] = 0.0
@@ -103,10 +95,7 @@ class MugCleanupExpert(HammerCleanupExpert):
     def mug_inside(self) -> bool:
         """The mug's origin within the drawer's inside (drawer frame), its bottom below the walls' tops."""
         pos, _ = self.mug_pose()
-        task = self.task
-        origin = np.array(self.sim.data.body_xpos[task.drawer_body_id])
-        rot = np.array(self.sim.data.body_xmat[task.drawer_body_id]).reshape(3, 3)
-        local = rot.T @ (pos - origin)
+        local = self.in_drawer_frame(pos)
         inside = abs(local[0]) < INTERIOR_HALF_WIDTH and INTERIOR_FRONT < local[1] < INTERIOR_BACK
         return bool(inside and local[2] - MUG_HALF_HEIGHT < WALL_TOP)
 
