@@ -46,7 +46,10 @@ def report(label: str, policy: torch.nn.Module, images: torch.Tensor) -> None:
     for name, x in layers.items():
         live = live_fractions(name, x)
         dead, linear = int((live < 0.05).sum()), int((live > 0.95).sum())
-        print(f"  {name:<16} {dead:>4} {linear:>4} {x.abs().mean().item():>8.2g}  " + " ".join(f"{v:.2f}" for v in live.tolist()))
+        print(
+            f"  {name:<16} {dead:>4} {linear:>4} {x.abs().mean().item():>8.2g}  "
+            + " ".join(f"{v:.2f}" for v in live.tolist())
+        )
 
 
 def main() -> None:

@@ -76,7 +76,9 @@ def main() -> None:
         if not args.file:
             t = time.perf_counter()
             write_robomimic_file(path, n_demos=args.demos, length=args.length, image_size=args.image)
-            print(f"wrote {args.demos} demos x {args.length} steps ({path.stat().st_size / 2**20:.0f} MiB) in {time.perf_counter() - t:.1f} s")
+            print(
+                f"wrote {args.demos} demos x {args.length} steps ({path.stat().st_size / 2**20:.0f} MiB) in {time.perf_counter() - t:.1f} s"
+            )
         settings = [
             ("no augmentation", dict()),
             ("z-rotation (training default)", dict(rotation_augmentation=True)),

@@ -70,8 +70,10 @@ def main() -> None:
         encoder = ImageToSphereEncoder(**CONFIGS[config]).to(device)
         n_params = sum(p.numel() for p in encoder.parameters())
         n_cnn = sum(p.numel() for p in encoder.cnn.parameters())
-        print(f"\n[{config}] {CONFIGS[config]}\n  parameters: {n_params:,} (CNN {n_cnn:,}, projection "
-              f"{encoder.projection.weight.numel():,}); output map {encoder.map_size}x{encoder.map_size}")
+        print(
+            f"\n[{config}] {CONFIGS[config]}\n  parameters: {n_params:,} (CNN {n_cnn:,}, projection "
+            f"{encoder.projection.weight.numel():,}); output map {encoder.map_size}x{encoder.map_size}"
+        )
         for batch in args.batches:
             images = torch.rand(batch, *CONFIGS[config]["image_shape"], device=device)
             rotations = random_rotations(batch, dtype=torch.float32).to(device)
@@ -92,8 +94,10 @@ def main() -> None:
             encoder.train()
             t_fwd = timed(train_forward, device, args.repeats)
             t_step = timed(train_step, device, args.repeats)
-            print(f"  batch {batch:3d}: eval forward {_ms(t_eval, device)} | train forward {_ms(t_fwd, device)}"
-                  f" | train forward+backward {_ms(t_step, device)}")
+            print(
+                f"  batch {batch:3d}: eval forward {_ms(t_eval, device)} | train forward {_ms(t_fwd, device)}"
+                f" | train forward+backward {_ms(t_step, device)}"
+            )
 
 
 if __name__ == "__main__":

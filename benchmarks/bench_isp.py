@@ -28,7 +28,7 @@ from __future__ import annotations
 import argparse
 import statistics
 import time
-from typing import Callable
+from collections.abc import Callable
 
 import torch
 from torch.utils.flop_counter import FlopCounterMode
@@ -89,9 +89,13 @@ def run(variant: str, size: str, args: argparse.Namespace) -> None:
     build = time.perf_counter() - start
     unet = count(policy.unet)
     total = count(policy)
-    print(f"\n{variant} [{size}] |H| = {len(policy.symmetry_group())}, |S| = {policy.n_elements}, "
-          f"n_obs_steps = {policy.config.n_obs_steps}, device = {device}, threads = {torch.get_num_threads()}")
-    print(f"  parameters: total {total / 1e6:.2f} M, U-Net {unet / 1e6:.2f} M, encoder + embeddings {(total - unet) / 1e6:.2f} M")
+    print(
+        f"\n{variant} [{size}] |H| = {len(policy.symmetry_group())}, |S| = {policy.n_elements}, "
+        f"n_obs_steps = {policy.config.n_obs_steps}, device = {device}, threads = {torch.get_num_threads()}"
+    )
+    print(
+        f"  parameters: total {total / 1e6:.2f} M, U-Net {unet / 1e6:.2f} M, encoder + embeddings {(total - unet) / 1e6:.2f} M"
+    )
     print(f"  construction: {build:.2f} s")
 
     policy.eval()
@@ -105,12 +109,18 @@ def run(variant: str, size: str, args: argparse.Namespace) -> None:
         t_step = best_time(lambda: policy.denoise_with_cond(cond, noisy, k), repeats, sync)
         f_enc = gflop(lambda: policy.encode_obs(obs))
         f_step = gflop(lambda: policy.denoise_with_cond(cond, noisy, k))
-        f_unet = gflop(lambda: policy.unet(
-            torch.randn(policy.n_elements, policy.config.horizon, policy.config.action_channels, device=device),
-            k.expand(policy.n_elements), cond.flatten(0, 1)))
+        f_unet = gflop(
+            lambda: policy.unet(
+                torch.randn(policy.n_elements, policy.config.horizon, policy.config.action_channels, device=device),
+                k.expand(policy.n_elements),
+                cond.flatten(0, 1),
+            )
+        )
     print(f"  encoder (encode_obs, batch 1): {t_enc * 1e3:.1f} ms  [{f_enc:.2f} GFLOP, {f_enc / t_enc:.0f} GFLOP/s]")
-    print(f"  one denoiser step (batch 1): {t_step * 1e3:.1f} ms  [{f_step:.2f} GFLOP, of which U-Net {f_unet:.2f}; "
-          f"{f_step / t_step:.0f} GFLOP/s]")
+    print(
+        f"  one denoiser step (batch 1): {t_step * 1e3:.1f} ms  [{f_step:.2f} GFLOP, of which U-Net {f_unet:.2f}; "
+        f"{f_step / t_step:.0f} GFLOP/s]"
+    )
     for sampler, steps in (("ddim", 16), ("ddpm", 100)):
         if sampler == "ddpm" and heavy and args.quick:
             print(f"  predict_action {sampler.upper()} {steps} (batch 1): skipped (--quick); about {steps} x one step")
@@ -139,9 +149,12 @@ def run(variant: str, size: str, args: argparse.Namespace) -> None:
 
 
 #: (objective, sampler, steps) of the ``--sampling`` table; DDIM 16 (the paper's) is the reference
-SAMPLING = [("diffusion", "ddim", 16), ("diffusion", "ddim", 8),
-            *[("flow_matching", "euler", n) for n in (1, 2, 4, 8)],
-            *[("flow_matching", "midpoint", n) for n in (1, 2, 4)]]
+SAMPLING = [
+    ("diffusion", "ddim", 16),
+    ("diffusion", "ddim", 8),
+    *[("flow_matching", "euler", n) for n in (1, 2, 4, 8)],
+    *[("flow_matching", "midpoint", n) for n in (1, 2, 4)],
+]
 
 
 def sampling_latency(variant: str, size: str, args: argparse.Namespace) -> list[dict]:
@@ -168,14 +181,24 @@ def sampling_latency(variant: str, size: str, args: argparse.Namespace) -> list[
                 if round_:
                     times[row].append(time.perf_counter() - start)
     reference = statistics.median(times[SAMPLING[0]])
-    return [{"policy": f"{variant} [{size}]", "sampler": sampler, "steps": steps,
-             "calls": steps * (2 if sampler == "midpoint" else 1), "ms": 1e3 * statistics.median(t),
-             "ratio": statistics.median(t) / reference} for (_, sampler, steps), t in times.items()]
+    return [
+        {
+            "policy": f"{variant} [{size}]",
+            "sampler": sampler,
+            "steps": steps,
+            "calls": steps * (2 if sampler == "midpoint" else 1),
+            "ms": 1e3 * statistics.median(t),
+            "ratio": statistics.median(t) / reference,
+        }
+        for (_, sampler, steps), t in times.items()
+    ]
 
 
 def print_sampling_table(rows: list[dict], args: argparse.Namespace) -> None:
-    print(f"\npredict_action at batch 1, device {args.device}, threads {torch.get_num_threads()}, "
-          f"median of {args.repeats} interleaved rounds")
+    print(
+        f"\npredict_action at batch 1, device {args.device}, threads {torch.get_num_threads()}, "
+        f"median of {args.repeats} interleaved rounds"
+    )
     print("| policy | sampler | steps | network calls | ms per chunk | vs DDIM 16 |")
     print("|---|---|---|---|---|---|")
     for r in rows:
@@ -185,14 +208,24 @@ def print_sampling_table(rows: list[dict], args: argparse.Namespace) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--variants", nargs="+", default=["isp_so3", "isp_so2"], choices=["isp_so3", "isp_so2"])
-    parser.add_argument("--sizes", nargs="+", default=None, choices=["default", "light", "tiny", "cpu"],
-                        help="presets (default: default and tiny; cpu with --sampling)")
+    parser.add_argument(
+        "--sizes",
+        nargs="+",
+        default=None,
+        choices=["default", "light", "tiny", "cpu"],
+        help="presets (default: default and tiny; cpu with --sampling)",
+    )
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--repeats", type=int, default=2)
     parser.add_argument("--threads", type=int, default=None, help="torch.set_num_threads (default: torch's choice)")
-    parser.add_argument("--quick", action="store_true", help="skip DDPM 100 and batch 64 at the default and light sizes; 1 repeat")
-    parser.add_argument("--sampling", action="store_true",
-                        help="only the sampling-latency table: DDIM 16 / 8 against flow matching at 1-8 steps")
+    parser.add_argument(
+        "--quick", action="store_true", help="skip DDPM 100 and batch 64 at the default and light sizes; 1 repeat"
+    )
+    parser.add_argument(
+        "--sampling",
+        action="store_true",
+        help="only the sampling-latency table: DDIM 16 / 8 against flow matching at 1-8 steps",
+    )
     args = parser.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)

@@ -108,7 +108,10 @@ def throughput(url: str, clients: int, seconds: float) -> None:
     for t in threads:
         t.join()
     elapsed = time.perf_counter() - t0
-    print(f"  {clients:2d} clients: {len(latencies) / elapsed:7.1f} requests/s, latency {ms(latencies)}" + (f", {len(errors)} errors: {errors[0]}" if errors else ""))
+    print(
+        f"  {clients:2d} clients: {len(latencies) / elapsed:7.1f} requests/s, latency {ms(latencies)}"
+        + (f", {len(errors)} errors: {errors[0]}" if errors else "")
+    )
 
 
 def memory(policy, cycles: int) -> None:
@@ -124,6 +127,7 @@ def memory(policy, cycles: int) -> None:
 
     f = frame(np.random.default_rng(3), 224)
     with ServerThread(PolicyServer(policy)) as server:
+
         def run(n: int) -> None:
             for i in range(n):
                 with PolicyClient(server.url) as client:
@@ -141,8 +145,10 @@ def memory(policy, cycles: int) -> None:
             for t in threads:
                 t.join()
             time.sleep(0.5)
-            print(f"  after {2 * (k + 1) * (cycles // 4) * 4} more sessions: RSS {rss_mib():.0f} MiB (baseline {base:.0f}), "
-                  f"open sessions {len(server.server.sessions)}, queued jobs {server.server._jobs}")
+            print(
+                f"  after {2 * (k + 1) * (cycles // 4) * 4} more sessions: RSS {rss_mib():.0f} MiB (baseline {base:.0f}), "
+                f"open sessions {len(server.server.sessions)}, queued jobs {server.server._jobs}"
+            )
 
 
 def camera_cost(repeats: int) -> None:
@@ -176,15 +182,23 @@ def served(checkpoint, threads: int | None):
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--checkpoint", default=None, help="serve this checkpoint (default: a fresh tiny diffusion_policy)")
+    parser.add_argument(
+        "--checkpoint", default=None, help="serve this checkpoint (default: a fresh tiny diffusion_policy)"
+    )
     parser.add_argument("--inference-steps", type=int, default=2, help="DDIM steps of the fresh tiny policy")
-    parser.add_argument("--parts", default="overhead,camera,throughput", help="comma-separated: overhead, camera, throughput, memory, closed_loop")
+    parser.add_argument(
+        "--parts",
+        default="overhead,camera,throughput",
+        help="comma-separated: overhead, camera, throughput, memory, closed_loop",
+    )
     parser.add_argument("--repeats", type=int, default=30)
     parser.add_argument("--seconds", type=float, default=5.0, help="duration of each throughput run")
     parser.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's choice)")
     parser.add_argument("--episodes", type=int, default=4, help="closed-loop episodes (seeds 0..N-1)")
     parser.add_argument("--task", default="lift")
-    parser.add_argument("--horizon", type=int, default=None, help="closed-loop episode length limit (default: the task's)")
+    parser.add_argument(
+        "--horizon", type=int, default=None, help="closed-loop episode length limit (default: the task's)"
+    )
     parser.add_argument("--image-size", type=int, default=84, help="closed-loop simulator image size")
     args = parser.parse_args()
     parts = set(args.parts.split(","))
@@ -199,9 +213,9 @@ def main() -> None:
             checkpoint = str(policy.save_pretrained(f"{tmp}/ckpt"))
         policy = isp.load_policy(checkpoint)
         print(
-        f"policy {policy.name} from {checkpoint}, image_shape {policy.config.image_shape}, torch threads {torch.get_num_threads()}, "
-        f"OMP_WAIT_POLICY={os.environ['OMP_WAIT_POLICY']}, load average {os.getloadavg()[0]:.1f}"
-    )
+            f"policy {policy.name} from {checkpoint}, image_shape {policy.config.image_shape}, torch threads {torch.get_num_threads()}, "
+            f"OMP_WAIT_POLICY={os.environ['OMP_WAIT_POLICY']}, load average {os.getloadavg()[0]:.1f}"
+        )
         if "overhead" in parts:
             # server on a thread of this process, so that it and the in-process reference share one
             # OpenMP pool (two processes on two cores make each other's spinning threads the bottleneck)

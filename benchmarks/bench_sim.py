@@ -62,7 +62,10 @@ def expert_success(task: str, seeds: int, workers: int) -> None:
 
     result = evaluate(ExpertAgent, task, seeds, workers=workers, env_kwargs={"render": False}, progress=False)
     failed = [e.seed for e in result.episodes if not e.success]
-    print(f"  {task:16s} {result.success_rate:5.0%} over {seeds} seeds, {result.seconds:.0f} s with {workers} workers, failed seeds {failed}", flush=True)
+    print(
+        f"  {task:16s} {result.success_rate:5.0%} over {seeds} seeds, {result.seconds:.0f} s with {workers} workers, failed seeds {failed}",
+        flush=True,
+    )
 
 
 def main() -> None:

@@ -64,8 +64,11 @@ def measure(name: str, preset: str | None, batch: int, device_name: str) -> dict
     optimiser = make_optimizer(policy.parameters(), lr=1e-4, betas=(0.95, 0.999), weight_decay=1e-6)
     train_batch = make_batch(policy, batch, device, torch.Generator().manual_seed(0))
     # what the process holds before the step: the weights, the EMA copy, the batch
-    held = tensor_bytes(policy.state_dict().values()) + tensor_bytes(ema.state_dict().values()) + tensor_bytes(
-        t for t in _tensors(train_batch))
+    held = (
+        tensor_bytes(policy.state_dict().values())
+        + tensor_bytes(ema.state_dict().values())
+        + tensor_bytes(t for t in _tensors(train_batch))
+    )
     rss_before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
     if device.type == "cuda":
         torch.cuda.synchronize()
@@ -84,9 +87,15 @@ def measure(name: str, preset: str | None, batch: int, device_name: str) -> dict
     weights = tensor_bytes(policy.state_dict().values())
     moments = tensor_bytes(t for state in optimiser.state.values() for t in state.values() if torch.is_tensor(t))
     checkpoint = weights + (2 * weights + moments)  # model.safetensors + training_state.safetensors
-    return {"method": name if preset is None else f"{name}:{preset}", "params": sum(p.numel() for p in policy.parameters()),
-            "checkpoint_bytes": checkpoint, "cell_checkpoints_bytes": 4 * checkpoint,
-            "step_peak_bytes": peak, "device": device_name, "batch": batch}
+    return {
+        "method": name if preset is None else f"{name}:{preset}",
+        "params": sum(p.numel() for p in policy.parameters()),
+        "checkpoint_bytes": checkpoint,
+        "cell_checkpoints_bytes": 4 * checkpoint,
+        "step_peak_bytes": peak,
+        "device": device_name,
+        "batch": batch,
+    }
 
 
 def main() -> int:
@@ -100,15 +109,30 @@ def main() -> int:
     if args.one:
         print(json.dumps(measure(args.methods[0], args.preset, args.batch, args.device)))
         return 0
-    print(f"| method | parameters | one checkpoint | latest + 3 best | peak of a training step at batch {args.batch} "
-          f"({args.device}) |\n|---|---|---|---|---|")
+    print(
+        f"| method | parameters | one checkpoint | latest + 3 best | peak of a training step at batch {args.batch} "
+        f"({args.device}) |\n|---|---|---|---|---|"
+    )
     for name in args.methods:
-        command = [sys.executable, __file__, "--one", "--methods", name, "--batch", str(args.batch), "--device", args.device]
+        command = [
+            sys.executable,
+            __file__,
+            "--one",
+            "--methods",
+            name,
+            "--batch",
+            str(args.batch),
+            "--device",
+            args.device,
+        ]
         if args.preset is not None:
             command += ["--preset", args.preset]
         row = json.loads(subprocess.run(command, check=True, capture_output=True, text=True).stdout.splitlines()[-1])
-        print(f"| {row['method']} | {row['params'] / 1e6:.1f} M | {row['checkpoint_bytes'] / 2**20:.0f} MiB | "
-              f"{row['cell_checkpoints_bytes'] / 2**20:.0f} MiB | {row['step_peak_bytes'] / 2**30:.2f} GiB |", flush=True)
+        print(
+            f"| {row['method']} | {row['params'] / 1e6:.1f} M | {row['checkpoint_bytes'] / 2**20:.0f} MiB | "
+            f"{row['cell_checkpoints_bytes'] / 2**20:.0f} MiB | {row['step_peak_bytes'] / 2**30:.2f} GiB |",
+            flush=True,
+        )
     return 0
 
 

@@ -21,7 +21,7 @@ from __future__ import annotations
 import argparse
 import statistics
 import time
-from typing import Callable
+from collections.abc import Callable
 
 import torch
 from torch.utils.flop_counter import FlopCounterMode
@@ -46,7 +46,15 @@ def make_batch(policy: Policy, B: int, device: torch.device, generator: torch.Ge
         "gripper_qpos": torch.rand(B, T, 2, generator=generator) * 0.04,
     }
     rot = random_rotations(B * H, generator).float().reshape(B, H, 3, 3)
-    action = torch.cat([torch.randn(B, H, 3, generator=generator) * 0.1 + center, rot[..., 0], rot[..., 1], torch.rand(B, H, 1, generator=generator)], -1)
+    action = torch.cat(
+        [
+            torch.randn(B, H, 3, generator=generator) * 0.1 + center,
+            rot[..., 0],
+            rot[..., 1],
+            torch.rand(B, H, 1, generator=generator),
+        ],
+        -1,
+    )
     return {"obs": {k: v.to(device) for k, v in obs.items()}, "action": action.to(device)}
 
 
@@ -110,8 +118,11 @@ def bench_method(name: str, preset: str | None, batch: int, repeats: int, device
     """:func:`time_policy` of ``name`` at ``preset``, diffusion policies sampling with DDIM, 16 steps."""
     torch.manual_seed(0)
     policy = isp.make_policy(name, preset).to(device)
-    row = {"method": name if preset is None else f"{name}:{preset}", "name": name,
-           "params": sum(p.numel() for p in policy.parameters())}
+    row = {
+        "method": name if preset is None else f"{name}:{preset}",
+        "name": name,
+        "params": sum(p.numel() for p in policy.parameters()),
+    }
     if hasattr(policy, "set_sampler"):
         policy.set_sampler("ddim", 16)
     return {**row, **time_policy(policy, batch, repeats, device)}
@@ -122,8 +133,12 @@ def main() -> int:
     parser.add_argument("--preset", default=None, help="preset of every method (default: the default sizes)")
     parser.add_argument("--batch", type=int, default=64, help="training batch size (default 64)")
     parser.add_argument("--repeats", type=int, default=2, help="timed runs after the warm-up (median)")
-    parser.add_argument("--methods", nargs="+", default=None,
-                        help=f"subset of {', '.join(ORDER)}, each optionally NAME:PRESET (default: --preset)")
+    parser.add_argument(
+        "--methods",
+        nargs="+",
+        default=None,
+        help=f"subset of {', '.join(ORDER)}, each optionally NAME:PRESET (default: --preset)",
+    )
     parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     parser.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")
     args = parser.parse_args()
@@ -137,7 +152,9 @@ def main() -> int:
     peak = matmul_rate(device)
     label = torch.cuda.get_device_name(device) if device.type == "cuda" else f"CPU, {torch.get_num_threads()} threads"
     print(f"device: {label}; torch {torch.__version__}; fp32 matmul 2048^3: {peak / 1e9:.1f} GFLOP/s")
-    print(f"preset: {args.preset or 'default'} (unless a method names one); predict_action at batch 1 (DDIM 16); training step at batch {args.batch}; median of {args.repeats}\n")
+    print(
+        f"preset: {args.preset or 'default'} (unless a method names one); predict_action at batch 1 (DDIM 16); training step at batch {args.batch}; median of {args.repeats}\n"
+    )
     rows = []
     for name, preset in methods:
         try:
@@ -150,8 +167,10 @@ def main() -> int:
         print(f"  measured {r['method']}: infer {r['infer_s']:.3f} s, train {r['train_s']:.3f} s", flush=True)
     base = next((r for r in rows if r["name"] == "diffusion_policy"), None)
     print()
-    print("| method | params (M) | predict_action (s) | vs DP | GFLOP / prediction | GFLOP/s (% peak) | train step (s) | vs DP "
-          "| training GFLOP / sample | GFLOP/s (% peak) |")
+    print(
+        "| method | params (M) | predict_action (s) | vs DP | GFLOP / prediction | GFLOP/s (% peak) | train step (s) | vs DP "
+        "| training GFLOP / sample | GFLOP/s (% peak) |"
+    )
     print("|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         vs_i = f"{r['infer_s'] / base['infer_s']:.2f}x" if base else "-"

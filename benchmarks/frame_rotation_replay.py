@@ -66,7 +66,9 @@ def main() -> None:
     policy = load_policy(args.checkpoint).eval()
     g = parse_frame_rotation(args.rotation)
     H = policy.symmetry_group().numpy()
-    print(f"{policy.name}: {args.rotation} is {'in' if in_symmetry_group(g, H) else 'NOT in'} its group ({len(H)} elements)")
+    print(
+        f"{policy.name}: {args.rotation} is {'in' if in_symmetry_group(g, H) else 'NOT in'} its group ({len(H)} elements)"
+    )
     outside = {"calls": 0, "over": 0}
     denoise = policy.denoise_with_cond
 
@@ -93,9 +95,16 @@ def main() -> None:
         n = min(len(a0), len(a1))
         gap = np.abs(a0[:n] - a1[:n]).max(1)
         parted = int(np.argmax(gap > 1e-4)) if (gap > 1e-4).any() else None
-        clip = "" if not c0["calls"] else f"; x0 outside [-1, 1] in {c0['over']}/{c0['calls']} and {c1['over']}/{c1['calls']} denoiser calls"
-        print(f"seed {seed}: success {r0.success} / {r1.success}, steps {r0.steps} / {r1.steps}, "
-              f"max |action difference| {gap.max():.1e}, first step above 1e-4: {parted}{clip}", flush=True)
+        clip = (
+            ""
+            if not c0["calls"]
+            else f"; x0 outside [-1, 1] in {c0['over']}/{c0['calls']} and {c1['over']}/{c1['calls']} denoiser calls"
+        )
+        print(
+            f"seed {seed}: success {r0.success} / {r1.success}, steps {r0.steps} / {r1.steps}, "
+            f"max |action difference| {gap.max():.1e}, first step above 1e-4: {parted}{clip}",
+            flush=True,
+        )
     env.close()
 
 

@@ -69,7 +69,11 @@ def episode(env, agent: PolicyAgent, seed: int, horizon: int) -> dict:
             if index < len(chunk) - 1:
                 agent.observe(frame)
     return {
-        "seed": seed, "success": bool(success), "steps": steps, "cube": cube[:2].round(4).tolist(), "closes": closes,
+        "seed": seed,
+        "success": bool(success),
+        "steps": steps,
+        "cube": cube[:2].round(4).tolist(),
+        "closes": closes,
         "offset_world_mm": None if first is None else (1000 * first[0]).round(1).tolist(),
         "offset_gripper_mm": None if first is None else (1000 * first[1]).round(1).tolist(),
         "yaw_error_deg": None if first is None else round(first[2], 1),
@@ -83,8 +87,10 @@ def symmetric_yaw_error(gripper: float, cube: float) -> float:
 
 def summarise(rows: list[dict]) -> str:
     landed = [r for r in rows if r["offset_world_mm"] is not None]
-    lines = [f"success {100 * np.mean([r['success'] for r in rows]):.0f}% over {len(rows)} episodes; "
-             f"{len(landed)} closed the gripper"]
+    lines = [
+        f"success {100 * np.mean([r['success'] for r in rows]):.0f}% over {len(rows)} episodes; "
+        f"{len(landed)} closed the gripper"
+    ]
     if len(landed) < 3:
         return "\n".join(lines)
     cube = 1000 * np.array([r["cube"] for r in landed])
@@ -92,16 +98,26 @@ def summarise(rows: list[dict]) -> str:
     centred = cube - cube.mean(0)
     for axis, name in enumerate("xy"):
         slope = np.polyfit(centred[:, axis], (cube + offset)[:, axis], 1)[0]
-        lines.append(f"  {name}: cube spread {centred[:, axis].std():.1f} mm; first close minus cube: mean "
-                     f"{offset[:, axis].mean():+.1f} mm, spread {offset[:, axis].std():.1f} mm; slope of the close "
-                     f"position on the cube position {slope:.2f} (finds the cube: 1, ignores it: 0)")
+        lines.append(
+            f"  {name}: cube spread {centred[:, axis].std():.1f} mm; first close minus cube: mean "
+            f"{offset[:, axis].mean():+.1f} mm, spread {offset[:, axis].std():.1f} mm; slope of the close "
+            f"position on the cube position {slope:.2f} (finds the cube: 1, ignores it: 0)"
+        )
     yaw = np.array([r["yaw_error_deg"] for r in landed])
     aligned = np.abs(yaw) < 15.0
-    rate = {name: (f"{100 * np.mean([r['success'] for r, a in zip(landed, aligned) if a == flag]):.0f}%" if (aligned == flag).any() else "-")
-            for name, flag in (("aligned", True), ("misaligned", False))}
-    lines.append(f"  yaw at the first close minus the cube's (mod 90): RMS {np.sqrt(np.mean(yaw ** 2)):.1f} deg "
-                 f"(turns to the cube: ~0, ignores its yaw: 26); {aligned.sum()} within 15 deg succeed {rate['aligned']}, "
-                 f"{(~aligned).sum()} beyond succeed {rate['misaligned']}")
+    rate = {
+        name: (
+            f"{100 * np.mean([r['success'] for r, a in zip(landed, aligned) if a == flag]):.0f}%"
+            if (aligned == flag).any()
+            else "-"
+        )
+        for name, flag in (("aligned", True), ("misaligned", False))
+    }
+    lines.append(
+        f"  yaw at the first close minus the cube's (mod 90): RMS {np.sqrt(np.mean(yaw**2)):.1f} deg "
+        f"(turns to the cube: ~0, ignores its yaw: 26); {aligned.sum()} within 15 deg succeed {rate['aligned']}, "
+        f"{(~aligned).sum()} beyond succeed {rate['misaligned']}"
+    )
     return "\n".join(lines)
 
 
@@ -122,7 +138,8 @@ def first_chunk(env, agent: PolicyAgent, seeds: range) -> str:
     return "\n".join(
         f"  {name}: expert's move after {steps} steps spreads {1000 * e[:, axis].std():.1f} mm; policy minus expert RMS "
         f"{1000 * np.sqrt(np.mean((p[:, axis] - e[:, axis]) ** 2)):.1f} mm; slope {np.polyfit(e[:, axis], p[:, axis], 1)[0]:.2f}"
-        for axis, name in enumerate("xyz"))
+        for axis, name in enumerate("xyz")
+    )
 
 
 def main() -> None:
@@ -132,7 +149,9 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=300_100, help="first episode seed (default 300100)")
     parser.add_argument("--horizon", type=int, default=120)
     parser.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE")
-    parser.add_argument("--first-chunk", action="store_true", help="compare the first prediction with the expert's instead")
+    parser.add_argument(
+        "--first-chunk", action="store_true", help="compare the first prediction with the expert's instead"
+    )
     args = parser.parse_args()
     torch.set_num_threads(1)
     policy = load_policy(args.checkpoint)

@@ -14,8 +14,8 @@ where in the task the policy is imprecise. Position errors in mm, means over two
 from __future__ import annotations
 
 import argparse
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 import torch
@@ -23,8 +23,8 @@ import torch
 from isp.geometry.actions import split_action
 from isp.policies.base import load_policy
 from isp.train.distributed import DistContext
-from isp.train.rundir import read_run_config
 from isp.train.run_data import load_run_data
+from isp.train.rundir import read_run_config
 
 
 def position_errors(policy, obs: dict, target: torch.Tensor, real: torch.Tensor, seed: int) -> np.ndarray:
@@ -60,14 +60,18 @@ def main() -> None:
     true_error = None
     with torch.no_grad():
         for name, change in variants.items():
-            errors = np.mean([position_errors(policy, change(dict(batch["obs"])), target, real, seed) for seed in (0, 1)], axis=0)
+            errors = np.mean(
+                [position_errors(policy, change(dict(batch["obs"])), target, real, seed) for seed in (0, 1)], axis=0
+            )
             true_error = errors if true_error is None else true_error
             print(f"{name:32s} position error {np.nanmean(errors):6.1f} mm over {len(windows)} validation windows")
     starts = data.val.window_starts(windows)
     for low in range(int(starts.min()), int(starts.max()) + 1, 10):
         chosen = (starts >= low) & (starts < low + 10)
         if chosen.any():
-            print(f"  windows starting at steps {low:3d}-{low + 9:3d}: {chosen.sum():3d}, position error {np.nanmean(true_error[chosen]):5.1f} mm")
+            print(
+                f"  windows starting at steps {low:3d}-{low + 9:3d}: {chosen.sum():3d}, position error {np.nanmean(true_error[chosen]):5.1f} mm"
+            )
 
 
 if __name__ == "__main__":

@@ -13,18 +13,27 @@ memory: seconds for the whole table); ``--device cpu`` computes for real and giv
 from __future__ import annotations
 
 import argparse
+
 import torch
+from bench_isp import count, gflop, make_batch
 
 import isp
-from bench_isp import count, gflop, make_batch
 
 #: (policy, preset); None, the paper's sizes, comes first for each policy: the ratios divide by it
 ROWS: tuple[tuple[str, str | None], ...] = (
-    ("isp_so3", None), ("isp_so3", "light"), ("isp_so3", "small"), ("isp_so3", "cpu"),
+    ("isp_so3", None),
+    ("isp_so3", "light"),
+    ("isp_so3", "small"),
+    ("isp_so3", "cpu"),
     ("isp_so3", "cpu_light"),
-    ("isp_so2", None), ("isp_so2", "light"), ("isp_so2", "small"), ("isp_so2", "cpu"),
+    ("isp_so2", None),
+    ("isp_so2", "light"),
+    ("isp_so2", "small"),
+    ("isp_so2", "cpu"),
     ("isp_so2", "cpu_light"),
-    ("diffusion_policy", None), ("diffusion_policy", "small"), ("diffusion_policy", "cpu"),
+    ("diffusion_policy", None),
+    ("diffusion_policy", "small"),
+    ("diffusion_policy", "cpu"),
 )
 
 
@@ -46,15 +55,20 @@ def main() -> None:
     parser.add_argument("--device", default="meta", help="meta (shapes only, the default) or cpu / cuda")
     args = parser.parse_args()
     device = torch.device(args.device)
-    print(f"{'policy':<17} {'preset':<7} {'params':>8} {'train GFLOP':>12} {'paper/this':>10} "
-          f"{'predict GFLOP':>14} {'paper/this':>10}")
+    print(
+        f"{'policy':<17} {'preset':<7} {'params':>8} {'train GFLOP':>12} {'paper/this':>10} "
+        f"{'predict GFLOP':>14} {'paper/this':>10}"
+    )
     paper: dict[str, tuple[float, float]] = {}
     for name, preset in ROWS:
         parameters, train, infer = measure(name, preset, device)
         if preset is None:
             paper[name] = (train, infer)
-        print(f"{name:<17} {preset or 'paper':<7} {parameters / 1e6:>7.2f}M {train:>12.2f} {paper[name][0] / train:>9.2f}x "
-              f"{infer:>14.2f} {paper[name][1] / infer:>9.2f}x", flush=True)
+        print(
+            f"{name:<17} {preset or 'paper':<7} {parameters / 1e6:>7.2f}M {train:>12.2f} {paper[name][0] / train:>9.2f}x "
+            f"{infer:>14.2f} {paper[name][1] / infer:>9.2f}x",
+            flush=True,
+        )
 
 
 if __name__ == "__main__":

@@ -41,8 +41,9 @@ import sys
 import tempfile
 import time
 from collections import defaultdict
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import torch
 from torch import nn
@@ -87,9 +88,12 @@ def part_modules(policy: nn.Module) -> dict[str, str]:
     return parts
 
 
-def instrument(policy: nn.Module, parts: dict[str, str], enter: Callable[[str], None], leave: Callable[[], None]) -> Callable[[], None]:
+def instrument(
+    policy: nn.Module, parts: dict[str, str], enter: Callable[[str], None], leave: Callable[[], None]
+) -> Callable[[], None]:
     """Call ``enter(part)`` / ``leave()`` around every call of a part: the forward of a part module, or
     a method named in :data:`METHOD_PARTS`. Returns the function that removes the hooks."""
+
     def pre_hook(_module: nn.Module, _args: Any, part: str) -> None:
         enter(part)
 
@@ -99,8 +103,10 @@ def instrument(policy: nn.Module, parts: dict[str, str], enter: Callable[[str], 
     handles = []
     for path, part in parts.items():
         module = policy.get_submodule(path)
-        handles += [module.register_forward_pre_hook(functools.partial(pre_hook, part=part)),
-                    module.register_forward_hook(post_hook)]
+        handles += [
+            module.register_forward_pre_hook(functools.partial(pre_hook, part=part)),
+            module.register_forward_hook(post_hook),
+        ]
     patched = []
     for path, part in METHOD_PARTS.items():
         owner_path, _, method = path.rpartition(".")
@@ -146,10 +152,11 @@ class ProfilerRanges:
 def attribute(events: list[Any], steps: int) -> dict[str, float]:
     """Seconds per step: the stages (``data``, ``forward``, ``backward``, ``optimiser``, ``EMA``) and
     their split over the parts (``forward/<part>``, ``backward/<part>``)."""
+
     def enclosing(event: Any) -> str | None:
         while event is not None:
             if event.name.startswith(PREFIX):
-                return event.name[len(PREFIX):]
+                return event.name[len(PREFIX) :]
             event = event.cpu_parent
         return None
 
@@ -162,10 +169,10 @@ def attribute(events: list[Any], steps: int) -> dict[str, float]:
     totals: dict[str, float] = defaultdict(float)
     for event in events:
         if event.name.startswith("stage:"):
-            totals[event.name[len("stage:"):]] += event.cpu_time_total
+            totals[event.name[len("stage:") :]] += event.cpu_time_total
         elif event.name.startswith(PREFIX):  # a range's own time: minus the part ranges nested in it
             nested = sum(child.cpu_time_total for child in _descendant_ranges(event))
-            totals["forward/" + event.name[len(PREFIX):]] += event.cpu_time_total - nested
+            totals["forward/" + event.name[len(PREFIX) :]] += event.cpu_time_total - nested
         elif event.name.startswith("autograd::engine::evaluate_function"):
             totals["backward/" + seq_part.get(event.sequence_nr, GLUE)] += event.cpu_time_total
     for stage in ("forward", "backward"):
@@ -218,7 +225,12 @@ def build(method: str, batch: int, workdir: Path) -> tuple[Any, Any, Any, torch.
     as ``isp train`` builds them with the quick start's loader settings."""
     name, _, preset = method.partition(":")
     data = write_robomimic_file(workdir / f"{name}.hdf5", n_demos=10, length=(60, 80), image_size=96)
-    overrides = {"train.batch_size": str(batch), "train.num_workers": "0", "train.device": "cpu", "data.val_fraction": "0"}
+    overrides = {
+        "train.batch_size": str(batch),
+        "train.num_workers": "0",
+        "train.device": "cpu",
+        "data.val_fraction": "0",
+    }
     if preset.startswith("cpu"):  # the cpu recipes see the centre 48 px of 96 px frames
         overrides["data.camera_crop"] = "48"
     config = build_run_config(name, data, preset=preset or None, overrides=overrides)
@@ -271,7 +283,9 @@ class StepRunner:
         return statistics.median(times)
 
 
-def profile_method(method: str, batch: int, steps: int, warmup: int, workdir: Path) -> tuple[dict[str, float], dict[str, int], float]:
+def profile_method(
+    method: str, batch: int, steps: int, warmup: int, workdir: Path
+) -> tuple[dict[str, float], dict[str, int], float]:
     """(seconds per step of every stage and part, FLOPs per part, unprofiled median step seconds)."""
     runner = StepRunner(method, batch, workdir)
     step_s = runner.median_step_s(steps, warmup)
@@ -297,14 +311,29 @@ def compare_trees(trees: list[str], methods: list[str], rounds: int, args: argpa
     results: dict[tuple[str, str], list[float]] = defaultdict(list)
     for _ in range(rounds):
         for tree in trees:
-            command = [sys.executable, __file__, "--time-only", "--methods", *methods, "--batch", str(args.batch),
-                       "--steps", str(args.steps), "--warmup", str(args.warmup)]
+            command = [
+                sys.executable,
+                __file__,
+                "--time-only",
+                "--methods",
+                *methods,
+                "--batch",
+                str(args.batch),
+                "--steps",
+                str(args.steps),
+                "--warmup",
+                str(args.warmup),
+            ]
             if args.threads:
                 command += ["--threads", str(args.threads)]
-            out = subprocess.run(command, env={**os.environ, "PYTHONPATH": tree}, check=True, capture_output=True, text=True).stdout
+            out = subprocess.run(
+                command, env={**os.environ, "PYTHONPATH": tree}, check=True, capture_output=True, text=True
+            ).stdout
             for method, seconds in json.loads(out.strip().splitlines()[-1]).items():
                 results[tree, method].append(seconds)
-    print(f"\nbatch {args.batch}; median step of {args.steps} after {args.warmup}, best of {rounds} alternating rounds; samples/s\n")
+    print(
+        f"\nbatch {args.batch}; median step of {args.steps} after {args.warmup}, best of {rounds} alternating rounds; samples/s\n"
+    )
     print("| method | " + " | ".join(trees) + " | ratio |")
     print("|---|" + "---|" * (len(trees) + 1))
     for method in methods:
@@ -313,19 +342,28 @@ def compare_trees(trees: list[str], methods: list[str], rounds: int, args: argpa
         print(f"| {method} | " + " | ".join(cells) + f" | {best[0] / best[-1]:.2f}x |")
 
 
-def print_table(method: str, shares: dict[str, float], flops: dict[str, int], step_s: float, peak: float, batch: int) -> None:
+def print_table(
+    method: str, shares: dict[str, float], flops: dict[str, int], step_s: float, peak: float, batch: int
+) -> None:
     profiled = shares["data"] + shares["forward"] + shares["backward"] + shares["optimiser"] + shares["EMA"]
-    print(f"\n### {method}, batch {batch}: {step_s * 1e3:.0f} ms a step unprofiled ({batch / step_s:.0f} samples/s), "
-          f"{profiled * 1e3:.0f} ms profiled\n")
+    print(
+        f"\n### {method}, batch {batch}: {step_s * 1e3:.0f} ms a step unprofiled ({batch / step_s:.0f} samples/s), "
+        f"{profiled * 1e3:.0f} ms profiled\n"
+    )
     print("| part | forward ms | backward ms | share of the step | GFLOP (fwd + bwd) | GFLOP/s (% of matmul peak) |")
     print("|---|---|---|---|---|---|")
-    names = sorted({k.split("/", 1)[1] for k in shares if "/" in k}, key=lambda n: -(shares.get(f"forward/{n}", 0) + shares.get(f"backward/{n}", 0)))
+    names = sorted(
+        {k.split("/", 1)[1] for k in shares if "/" in k},
+        key=lambda n: -(shares.get(f"forward/{n}", 0) + shares.get(f"backward/{n}", 0)),
+    )
     for name in names:
         f, b = shares.get(f"forward/{name}", 0.0), shares.get(f"backward/{name}", 0.0)
         gflop = flops.get(name, 0) / 1e9
         rate = gflop / (f + b) if f + b > 0 else 0.0
-        print(f"| {name} | {f * 1e3:.1f} | {b * 1e3:.1f} | {100 * (f + b) / profiled:.1f}% | {gflop:.2f} | "
-              f"{rate:.1f} ({100 * rate * 1e9 / peak:.0f}%) |")
+        print(
+            f"| {name} | {f * 1e3:.1f} | {b * 1e3:.1f} | {100 * (f + b) / profiled:.1f}% | {gflop:.2f} | "
+            f"{rate:.1f} ({100 * rate * 1e9 / peak:.0f}%) |"
+        )
     for name in ("optimiser", "EMA", "data"):
         print(f"| {name} | {shares[name] * 1e3:.1f} | - | {100 * shares[name] / profiled:.1f}% | - | - |")
 
@@ -337,8 +375,13 @@ def main() -> int:
     parser.add_argument("--steps", type=int, default=5, help="profiled (and timed) steps")
     parser.add_argument("--warmup", type=int, default=3)
     parser.add_argument("--threads", type=int, default=None)
-    parser.add_argument("--trees", nargs="+", default=None, metavar="SRC",
-                        help="compare training-step times of these source trees (PYTHONPATH), e.g. an old checkout's src first")
+    parser.add_argument(
+        "--trees",
+        nargs="+",
+        default=None,
+        metavar="SRC",
+        help="compare training-step times of these source trees (PYTHONPATH), e.g. an old checkout's src first",
+    )
     parser.add_argument("--rounds", type=int, default=3, help="alternating rounds of --trees")
     parser.add_argument("--time-only", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -349,13 +392,22 @@ def main() -> int:
         return 0
     if args.time_only:
         with tempfile.TemporaryDirectory() as tmp:
-            print(json.dumps({m: StepRunner(m, args.batch, Path(tmp)).median_step_s(args.steps, args.warmup) for m in args.methods}))
+            print(
+                json.dumps(
+                    {
+                        m: StepRunner(m, args.batch, Path(tmp)).median_step_s(args.steps, args.warmup)
+                        for m in args.methods
+                    }
+                )
+            )
         return 0
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     from compare_speed import matmul_rate
 
     peak = matmul_rate(torch.device("cpu"))
-    print(f"CPU, {torch.get_num_threads()} threads; torch {torch.__version__}; fp32 matmul 2048^3: {peak / 1e9:.1f} GFLOP/s")
+    print(
+        f"CPU, {torch.get_num_threads()} threads; torch {torch.__version__}; fp32 matmul 2048^3: {peak / 1e9:.1f} GFLOP/s"
+    )
     with tempfile.TemporaryDirectory() as tmp:
         for method in args.methods:
             shares, flops, step_s = profile_method(method, args.batch, args.steps, args.warmup, Path(tmp))

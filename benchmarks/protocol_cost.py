@@ -33,8 +33,8 @@ from pathlib import Path
 
 import numpy as np
 import torch
-
 from compare_speed import time_policy
+
 from isp.data.dataset import split_episodes
 from isp.data.reader import data_group, open_hdf5, select_demos
 from isp.data.sequence import window_counts
@@ -72,12 +72,15 @@ def simulator_step_s(task: str, image_size: int, steps: int) -> float:
         env.close()
 
 
-def cell_cost(run, cell, lengths: np.ndarray, timing: dict, sim_step_s: float, workers: int,
-              minutes: float | None) -> tuple[int, int, float, int, float]:
+def cell_cost(
+    run, cell, lengths: np.ndarray, timing: dict, sim_step_s: float, workers: int, minutes: float | None
+) -> tuple[int, int, float, int, float]:
     """(training windows, steps, training s, evaluations, evaluation s) of one cell (module docstring)."""
     train, dc = run.train, run.data
     train_eps, _ = split_episodes(len(lengths), dc.val_fraction, dc.split_seed)
-    windows = int(np.clip(window_counts(lengths[train_eps], dc.n_obs_steps, dc.horizon, dc.resolved_pad_after), 0, None).sum())
+    windows = int(
+        np.clip(window_counts(lengths[train_eps], dc.n_obs_steps, dc.horizon, dc.resolved_pad_after), 0, None).sum()
+    )
     plan = plan_steps(train, cell.demos, math.ceil(windows / train.batch_size))
     epochs_run = math.ceil(plan.total_steps / plan.steps_per_epoch)
     every = resolve_rollout_every(train, cell.demos)
@@ -133,8 +136,13 @@ def main() -> int:
     timing: dict[str, dict] = {}
     rows = []
     for cell in (c for c in cells(spec) if c.seed == spec.seeds[0] and c.task in tasks):
-        run = build_run_config(cell.policy, data[cell.task], n_demos=cell.demos, preset=cell.preset,
-                               overrides=cell_overrides(spec, cell, None))
+        run = build_run_config(
+            cell.policy,
+            data[cell.task],
+            n_demos=cell.demos,
+            preset=cell.preset,
+            overrides=cell_overrides(spec, cell, None),
+        )
         train, dc = run.train, run.data
         try:
             lengths = demo_lengths(data[cell.task], dc.filter_key, cell.demos)  # as the cell selects them
@@ -146,19 +154,28 @@ def main() -> int:
             policy = policy_class(cell.policy)(run.policy_config).to(device)
             timing[cell.method] = time_policy(policy, train.batch_size, args.repeats, device)
             t = timing[cell.method]
-            print(f"  measured {cell.method}: predict_action {t['infer_s']:.3f} s, training step {t['train_s']:.3f} s "
-                  f"at batch {train.batch_size}", flush=True)
+            print(
+                f"  measured {cell.method}: predict_action {t['infer_s']:.3f} s, training step {t['train_s']:.3f} s "
+                f"at batch {train.batch_size}",
+                flush=True,
+            )
         t = timing[cell.method]
         rows.append((cell, *cell_cost(run, cell, lengths, t, sim_s[cell.task], workers, spec.minutes)))
 
-    print("\n| task | demos | method | training windows | steps | training | evaluations | evaluation (episodes to the horizon) | cell |")
+    print(
+        "\n| task | demos | method | training windows | steps | training | evaluations | evaluation (episodes to the horizon) | cell |"
+    )
     print("|---|---|---|---|---|---|---|---|---|")
     for cell, windows, steps, train_s, evaluations, eval_s in rows:
-        print(f"| {cell.task} | {cell.demos} | {cell.method} | {windows} | {steps} | {hours(train_s)} | {evaluations} "
-              f"| {hours(eval_s)} | {hours(train_s + eval_s)} |")
+        print(
+            f"| {cell.task} | {cell.demos} | {cell.method} | {windows} | {steps} | {hours(train_s)} | {evaluations} "
+            f"| {hours(eval_s)} | {hours(train_s + eval_s)} |"
+        )
     total = len(spec.seeds) * sum(r[3] + r[5] for r in rows)
-    print(f"\n{len(rows) * len(spec.seeds)} cells ({len(spec.seeds)} seeds) on {', '.join(tasks)}: {hours(total)} "
-          f"on this device, one cell at a time.")
+    print(
+        f"\n{len(rows) * len(spec.seeds)} cells ({len(spec.seeds)} seeds) on {', '.join(tasks)}: {hours(total)} "
+        f"on this device, one cell at a time."
+    )
     return 0
 
 

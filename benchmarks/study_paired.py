@@ -61,13 +61,17 @@ def main() -> None:
             base = outcomes(unrotated[step])
             moved = outcomes(record)
             if moved.keys() != base.keys():
-                raise SystemExit(f"{path}: its episode seeds differ from the unrotated eval's in {run_dir / 'metrics.jsonl'}")
+                raise SystemExit(
+                    f"{path}: its episode seeds differ from the unrotated eval's in {run_dir / 'metrics.jsonl'}"
+                )
             lost = sum(base[s] and not moved[s] for s in base)
             gained = sum(moved[s] and not base[s] for s in base)
             pooled[method, frame][0] += lost
             pooled[method, frame][1] += gained
-            print(f"| {run_dir.name} | {frame} | {sum(base.values())} | {sum(moved.values())} | {lost} | {gained} "
-                  f"| {mcnemar_p(lost, gained):.3f} |")
+            print(
+                f"| {run_dir.name} | {frame} | {sum(base.values())} | {sum(moved.values())} | {lost} | {gained} "
+                f"| {mcnemar_p(lost, gained):.3f} |"
+            )
     print("\n| method | frame | lost | gained | McNemar p (pooled over cells) |\n|---|---|---|---|---|")
     for (method, frame), (lost, gained) in sorted(pooled.items()):
         print(f"| {method} | {frame} | {lost} | {gained} | {mcnemar_p(lost, gained):.3f} |")

@@ -37,10 +37,24 @@ from isp.train.study import StudySpec, cells, run_study
 from isp.train.study_ray import RayStudy
 
 SPEC = StudySpec(
-    methods=("diffusion_policy:small", "isp_so2"), tasks=("lift",), demos=(2,), seeds=(0, 1), preset="tiny",
-    image_size=48, steps=10, eval_every=0, episodes=1, workers=1,
-    overrides={"train.batch_size": "16", "train.num_workers": "0", "train.checkpoint_every": "1",
-               "train.action_error_every": "1", "train.action_error_windows": "2", "data.rotation_augmentation": "false"},
+    methods=("diffusion_policy:small", "isp_so2"),
+    tasks=("lift",),
+    demos=(2,),
+    seeds=(0, 1),
+    preset="tiny",
+    image_size=48,
+    steps=10,
+    eval_every=0,
+    episodes=1,
+    workers=1,
+    overrides={
+        "train.batch_size": "16",
+        "train.num_workers": "0",
+        "train.checkpoint_every": "1",
+        "train.action_error_every": "1",
+        "train.action_error_windows": "2",
+        "data.rotation_augmentation": "false",
+    },
 )
 
 
@@ -82,21 +96,33 @@ def main() -> int:
         sequential = time.perf_counter() - start
         print(f"sequential: {sequential:.1f} s for {n} cells", flush=True)
         boot2, two, study2 = on_cluster(root / "ray2", [1, 1])
-        print(f"Ray, 2 cells at a time (2 nodes x 1 CPU): {two:.1f} s (the cluster's start, apart: {boot2:.1f} s)", flush=True)
+        print(
+            f"Ray, 2 cells at a time (2 nodes x 1 CPU): {two:.1f} s (the cluster's start, apart: {boot2:.1f} s)",
+            flush=True,
+        )
         boot1, one, study1 = on_cluster(root / "ray1", [1])
-        print(f"Ray, 1 cell at a time (1 node x 1 CPU): {one:.1f} s (the cluster's start, apart: {boot1:.1f} s)", flush=True)
-        print(f"Ray's cost per cell, 1 at a time against sequential: {(one - sequential) / n:.1f} s "
-              f"(speed-up with 2 at a time: {sequential / two:.2f}x)")
+        print(
+            f"Ray, 1 cell at a time (1 node x 1 CPU): {one:.1f} s (the cluster's start, apart: {boot1:.1f} s)",
+            flush=True,
+        )
+        print(
+            f"Ray's cost per cell, 1 at a time against sequential: {(one - sequential) / n:.1f} s "
+            f"(speed-up with 2 at a time: {sequential / two:.2f}x)"
+        )
         for label, study in (("2 at a time", study2), ("1 at a time", study1)):
             jobs = sorted(study.jobs.values(), key=lambda job: job.returned)
             inside = [job.result["seconds"] for job in jobs]
-            print(f"  {label}: the session's start (connect, storage check, the records so far) "
-                  f"{min(job.submitted for job in jobs) - study.began:.1f} s; each cell's job in its worker "
-                  f"{', '.join(f'{s:.1f}' for s in inside)} s (the first ones in fresh workers, with their imports)")
+            print(
+                f"  {label}: the session's start (connect, storage check, the records so far) "
+                f"{min(job.submitted for job in jobs) - study.began:.1f} s; each cell's job in its worker "
+                f"{', '.join(f'{s:.1f}' for s in inside)} s (the first ones in fresh workers, with their imports)"
+            )
         jobs = sorted(study1.jobs.values(), key=lambda job: job.returned)
         gaps = [b.returned - a.returned - b.result["seconds"] for a, b in zip(jobs, jobs[1:])]
-        print(f"  1 at a time, from one cell's record to the next, less the next cell's job: "
-              f"{', '.join(f'{g:.2f}' for g in gaps)} s (scheduling, the worker, transfers, the driver's polling)")
+        print(
+            f"  1 at a time, from one cell's record to the next, less the next cell's job: "
+            f"{', '.join(f'{g:.2f}' for g in gaps)} s (scheduling, the worker, transfers, the driver's polling)"
+        )
     finally:
         if args.out is None:
             shutil.rmtree(root, ignore_errors=True)

@@ -20,8 +20,8 @@ import torch
 
 from isp.policies.agent import PolicyAgent
 from isp.policies.base import load_policy, read_checkpoint
-from isp.sim.env import make_env
 from isp.sim.agents import ExpertAgent
+from isp.sim.env import make_env
 from isp.sim.stages import TASK_STAGES, StageFunction, task_stages
 from isp.train.checkpoint_eval import checkpoint_camera
 
@@ -52,15 +52,22 @@ def episode(env, agent, names: tuple[str, ...], stage: StageFunction, seed: int,
                 break
             if observe is not None and index < len(chunk) - 1:
                 observe(frame)
-    return {"seed": seed, "success": bool(success), "steps": steps, "stage": names[best],
-            "closest_mm": None if closest is None else round(1000 * closest, 1)}
+    return {
+        "seed": seed,
+        "success": bool(success),
+        "steps": steps,
+        "stage": names[best],
+        "closest_mm": None if closest is None else round(1000 * closest, 1),
+    }
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("checkpoint", nargs="?")
     parser.add_argument("--expert", action="store_true", help="run the scripted expert instead of a checkpoint")
-    parser.add_argument("--task", choices=sorted(TASK_STAGES), help="the task (default: the checkpoint's; needed with --expert)")
+    parser.add_argument(
+        "--task", choices=sorted(TASK_STAGES), help="the task (default: the checkpoint's; needed with --expert)"
+    )
     parser.add_argument("--episodes", type=int, default=20)
     parser.add_argument("--seed", type=int, default=300_100, help="first episode seed (default 300100)")
     parser.add_argument("--horizon", type=int, default=400)
@@ -85,8 +92,10 @@ def main() -> None:
     finally:
         env.close()
     reached = [names.index(r["stage"]) for r in rows]
-    print(f"{task}: success {100 * np.mean([r['success'] for r in rows]):.0f}% over {len(rows)} episodes; reached at least: "
-          + ", ".join(f"{name} {sum(s >= k for s in reached)}" for k, name in enumerate(names) if k))
+    print(
+        f"{task}: success {100 * np.mean([r['success'] for r in rows]):.0f}% over {len(rows)} episodes; reached at least: "
+        + ", ".join(f"{name} {sum(s >= k for s in reached)}" for k, name in enumerate(names) if k)
+    )
 
 
 if __name__ == "__main__":

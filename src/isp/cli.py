@@ -23,7 +23,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "quickstart": ("isp.train.cli_quickstart", "generate demos, train a small ISP policy, evaluate, report"),
     "study": ("isp.train.cli_study", "a grid of method x task x demos x seed: train, evaluate, tabulate"),
     "serve": ("isp.serve.cli_serve", "serve a checkpoint to a robot over the network"),
-    "convert-delta": ("isp.sim.cli_convert_delta", "convert a delta-action robomimic/MimicGen file to absolute actions by replaying its states"),
+    "convert-delta": (
+        "isp.sim.cli_convert_delta",
+        "convert a delta-action robomimic/MimicGen file to absolute actions by replaying its states",
+    ),
 }
 
 

@@ -5,4 +5,12 @@ from isp.serve.executor import ChunkExecutor
 from isp.serve.protocol import ProtocolError, RemoteError, ServeConnectionError
 from isp.serve.remote_agent import RemoteAgent
 
-__all__ = ["ChunkExecutor", "Latency", "PolicyClient", "ProtocolError", "RemoteAgent", "RemoteError", "ServeConnectionError"]
+__all__ = [
+    "ChunkExecutor",
+    "Latency",
+    "PolicyClient",
+    "ProtocolError",
+    "RemoteAgent",
+    "RemoteError",
+    "ServeConnectionError",
+]

@@ -13,7 +13,9 @@ def test_7d_to_10d_matches_scipy():
     rot = Rotation.random(200, random_state=1)
     # include angles up to 2 pi: rotation vectors outside [0, pi] describe valid rotations too
     rotvec = rot.as_rotvec()
-    rotvec[:50] = rotvec[:50] / np.linalg.norm(rotvec[:50], axis=1, keepdims=True) * rng.uniform(np.pi, 2 * np.pi, (50, 1))
+    rotvec[:50] = (
+        rotvec[:50] / np.linalg.norm(rotvec[:50], axis=1, keepdims=True) * rng.uniform(np.pi, 2 * np.pi, (50, 1))
+    )
     actions = np.concatenate([rng.normal(size=(200, 3)), rotvec, rng.uniform(-1, 1, (200, 1))], 1)
     out = actions_to_10d(actions)
     matrix = Rotation.from_rotvec(rotvec).as_matrix()
@@ -65,9 +67,30 @@ def test_orthonormality_error_detects_bad_columns():
         ({"env_kwargs": {"controller_configs": {"type": "OSC_POSE", "control_delta": False}}}, "absolute"),
         ({"env_kwargs": {"controller_configs": {"type": "OSC_POSE", "control_delta": True}}}, "delta"),
         ({"env_kwargs": {"controller_configs": {"type": "OSC_POSE"}}}, "delta"),  # robosuite default
-        ({"env_kwargs": {"controller_configs": {"type": "BASIC", "body_parts": {"right": {"type": "OSC_POSE"}}}}}, "delta"),
-        ({"env_kwargs": {"controller_configs": {"body_parts": {"right": {"type": "OSC_POSE", "input_type": "absolute"}}}}}, "absolute_base"),
-        ({"env_kwargs": {"controller_configs": {"body_parts": {"right": {"type": "OSC_POSE", "input_type": "absolute", "input_ref_frame": "base"}}}}}, "absolute_base"),
+        (
+            {"env_kwargs": {"controller_configs": {"type": "BASIC", "body_parts": {"right": {"type": "OSC_POSE"}}}}},
+            "delta",
+        ),
+        (
+            {
+                "env_kwargs": {
+                    "controller_configs": {"body_parts": {"right": {"type": "OSC_POSE", "input_type": "absolute"}}}
+                }
+            },
+            "absolute_base",
+        ),
+        (
+            {
+                "env_kwargs": {
+                    "controller_configs": {
+                        "body_parts": {
+                            "right": {"type": "OSC_POSE", "input_type": "absolute", "input_ref_frame": "base"}
+                        }
+                    }
+                }
+            },
+            "absolute_base",
+        ),
         ({"env_name": "Lift", "env_kwargs": {}}, "unknown"),
         (None, "unknown"),
     ],
@@ -78,10 +101,12 @@ def test_controller_mode(env_args, mode):
 
 def test_10d_to_rotvec_to_10d_round_trip():
     """The 10-D layout converted back to robosuite's 7-D input (as the simulator does) and forward again."""
-    from isp.geometry.rotations import rot6d_to_matrix, matrix_to_rotvec
+    from isp.geometry.rotations import matrix_to_rotvec, rot6d_to_matrix
 
     rot = Rotation.random(100, random_state=3).as_matrix()
-    a10 = np.concatenate([np.random.default_rng(1).normal(size=(100, 3)), rot[:, :, 0], rot[:, :, 1], np.ones((100, 1))], 1)
+    a10 = np.concatenate(
+        [np.random.default_rng(1).normal(size=(100, 3)), rot[:, :, 0], rot[:, :, 1], np.ones((100, 1))], 1
+    )
     rotvec = matrix_to_rotvec(rot6d_to_matrix(a10[:, 3:9]))
     np.testing.assert_allclose(Rotation.from_rotvec(rotvec).as_matrix(), rot, atol=1e-12)
     a7 = np.concatenate([a10[:, :3], rotvec, a10[:, 9:]], 1)

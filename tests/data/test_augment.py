@@ -22,14 +22,18 @@ def _sample(generator, batch=()):
     rot = quat_to_matrix(quat)
     action = torch.cat(
         [
-            torch.randn(*batch, 16, 3, generator=generator, dtype=torch.float64) * 0.1 + torch.tensor([0.0, 0.0, 0.9], dtype=torch.float64),
-            quat_to_matrix(torch.randn(*batch, 16, 4, generator=generator, dtype=torch.float64))[..., :, :2].transpose(-1, -2).reshape(*batch, 16, 6),
+            torch.randn(*batch, 16, 3, generator=generator, dtype=torch.float64) * 0.1
+            + torch.tensor([0.0, 0.0, 0.9], dtype=torch.float64),
+            quat_to_matrix(torch.randn(*batch, 16, 4, generator=generator, dtype=torch.float64))[..., :, :2]
+            .transpose(-1, -2)
+            .reshape(*batch, 16, 6),
             torch.rand(*batch, 16, 1, generator=generator, dtype=torch.float64),
         ],
         -1,
     )
     obs = {
-        "eef_pos": torch.randn(*batch, 2, 3, generator=generator, dtype=torch.float64) * 0.1 + torch.tensor([0.0, 0.0, 0.9], dtype=torch.float64),
+        "eef_pos": torch.randn(*batch, 2, 3, generator=generator, dtype=torch.float64) * 0.1
+        + torch.tensor([0.0, 0.0, 0.9], dtype=torch.float64),
         "eef_quat": quat / quat.norm(dim=-1, keepdim=True),
         "gripper_qpos": torch.rand(*batch, 2, 2, generator=generator, dtype=torch.float64),
     }
@@ -99,7 +103,9 @@ def test_dataset_rotation_matches_the_group_action_and_stays_in_bounds(make_file
     path = make_file(n_demos=3)
     config = DataConfig(path=path, rotation_augmentation=True, seed=4)
     train, _, normalizer = build_datasets(config)
-    plain = SequenceDataset(train.store, train.episodes, config.replace(rotation_augmentation=False), normalizer, train=True)
+    plain = SequenceDataset(
+        train.store, train.episodes, config.replace(rotation_augmentation=False), normalizer, train=True
+    )
     train.set_epoch(2)
     c = torch.tensor(normalizer.center, dtype=torch.float64)
     s = torch.tensor(normalizer.scale, dtype=torch.float64)
@@ -108,11 +114,15 @@ def test_dataset_rotation_matches_the_group_action_and_stays_in_bounds(make_file
     samples = train.__getitems__(list(indices))
     for i in indices[::3]:
         aug, ref = samples[i], plain[int(i)]
-        offsets = np.concatenate([ref["obs"]["eef_pos"].numpy(), ref["action"][:, :3].numpy()]).astype(np.float64) - np.array(normalizer.center)
+        offsets = np.concatenate([ref["obs"]["eef_pos"].numpy(), ref["action"][:, :3].numpy()]).astype(
+            np.float64
+        ) - np.array(normalizer.center)
         angle = draw_z_angles(u[i : i + 1], offsets[None], normalizer.scale)[0]
         assert not np.isnan(angle)
         g = rotation_about_z(float(angle))
-        expected_obs = rotate_observation(normalize_observation({k: v.double() for k, v in ref["obs"].items() if k != "image"}, c, s), g)
+        expected_obs = rotate_observation(
+            normalize_observation({k: v.double() for k, v in ref["obs"].items() if k != "image"}, c, s), g
+        )
         expected_action = rotate_action(normalize_action(ref["action"].double(), c, s), g)
         got_obs = normalize_observation({k: v.double() for k, v in aug["obs"].items() if k != "image"}, c, s)
         got_action = normalize_action(aug["action"].double(), c, s)
@@ -121,7 +131,12 @@ def test_dataset_rotation_matches_the_group_action_and_stays_in_bounds(make_file
         torch.testing.assert_close(got_action, expected_action, rtol=0, atol=2e-6)
         assert torch.equal(aug["obs"]["image"], ref["obs"]["image"])  # the eye-in-hand view is untouched
         assert torch.equal(aug["obs"]["gripper_qpos"], ref["obs"]["gripper_qpos"])
-    positions = torch.cat([torch.stack([x["obs"]["eef_pos"] for x in samples]).reshape(-1, 3), torch.stack([x["action"][:, :3] for x in samples]).reshape(-1, 3)])
+    positions = torch.cat(
+        [
+            torch.stack([x["obs"]["eef_pos"] for x in samples]).reshape(-1, 3),
+            torch.stack([x["action"][:, :3] for x in samples]).reshape(-1, 3),
+        ]
+    )
     assert ((positions.double() - c) / s).abs().max() <= 1 + 1e-6
     assert train.rotation_stats() == {"rotated": len(train), "unrotated_fallbacks": 0}
 
@@ -141,7 +156,9 @@ def test_unfittable_samples_are_kept_unrotated_and_counted(make_file):
 
 def test_augmentation_is_a_function_of_seed_epoch_index(make_file):
     path = make_file(n_demos=2)
-    train, val, _ = build_datasets(DataConfig(path=path, rotation_augmentation=True, color_jitter=True, val_fraction=0.5))
+    train, val, _ = build_datasets(
+        DataConfig(path=path, rotation_augmentation=True, color_jitter=True, val_fraction=0.5)
+    )
     a = train[3]
     assert torch.equal(a["action"], train[3]["action"])
     assert torch.equal(a["action"], train.__getitems__([7, 3, 1])[1]["action"])  # batch composition does not matter
@@ -152,8 +169,16 @@ def test_augmentation_is_a_function_of_seed_epoch_index(make_file):
     train.set_seed(9)
     assert not torch.equal(a["action"], train[3]["action"])
     # validation samples are never augmented
-    ref = SequenceDataset(val.store, val.episodes, val.config.replace(rotation_augmentation=False, color_jitter=False), val.normalizer, train=True)
-    assert torch.equal(val[2]["action"], ref[2]["action"]) and torch.equal(val[2]["obs"]["image"], ref[2]["obs"]["image"])
+    ref = SequenceDataset(
+        val.store,
+        val.episodes,
+        val.config.replace(rotation_augmentation=False, color_jitter=False),
+        val.normalizer,
+        train=True,
+    )
+    assert torch.equal(val[2]["action"], ref[2]["action"]) and torch.equal(
+        val[2]["obs"]["image"], ref[2]["obs"]["image"]
+    )
 
 
 def test_color_jitter():

@@ -57,22 +57,66 @@ def _parallel_columns(f):
 CASES = [
     ("missing-obs-group", lambda f: f.__delitem__("data/demo_1/obs"), ["demo_1/obs", "missing group"]),
     ("missing-key", lambda f: f.__delitem__(QUAT), ["demo_1/obs/robot0_eef_quat", "missing key"]),
-    ("missing-actions", lambda f: [f.__delitem__("data/demo_1/actions_10d"), f.__delitem__("data/demo_1/actions")], ["demo_1/actions", "missing"]),
+    (
+        "missing-actions",
+        lambda f: [f.__delitem__("data/demo_1/actions_10d"), f.__delitem__("data/demo_1/actions")],
+        ["demo_1/actions", "missing"],
+    ),
     ("missing-10d-in-one-demo", lambda f: f.__delitem__("data/demo_1/actions_10d"), ["demo_1/actions_10d", "missing"]),
-    ("wrong-dtype", lambda f: _replace(f, POS, (f[POS][()] * 100).astype(np.int32)), ["demo_1/obs/robot0_eef_pos", "dtype int32", "shape"]),
+    (
+        "wrong-dtype",
+        lambda f: _replace(f, POS, (f[POS][()] * 100).astype(np.int32)),
+        ["demo_1/obs/robot0_eef_pos", "dtype int32", "shape"],
+    ),
     ("wrong-shape", lambda f: _replace(f, POS, f[POS][()][:, :2]), ["demo_1/obs/robot0_eef_pos", "(L, 3)", "shape"]),
-    ("image-chw", lambda f: _replace(f, IMG, f[IMG][()].transpose(0, 3, 1, 2)), ["demo_1/obs/robot0_eye_in_hand_image", "HWC", "channel-first"]),
-    ("image-float", lambda f: _replace(f, IMG, f[IMG][()].astype(np.float32) / 255), ["demo_1/obs/robot0_eye_in_hand_image", "uint8", "float32"]),
-    ("image-size-differs", lambda f: _replace(f, IMG, f[IMG][()][:, :10]), ["demo_1/obs/robot0_eye_in_hand_image", "image size"]),
+    (
+        "image-chw",
+        lambda f: _replace(f, IMG, f[IMG][()].transpose(0, 3, 1, 2)),
+        ["demo_1/obs/robot0_eye_in_hand_image", "HWC", "channel-first"],
+    ),
+    (
+        "image-float",
+        lambda f: _replace(f, IMG, f[IMG][()].astype(np.float32) / 255),
+        ["demo_1/obs/robot0_eye_in_hand_image", "uint8", "float32"],
+    ),
+    (
+        "image-size-differs",
+        lambda f: _replace(f, IMG, f[IMG][()][:, :10]),
+        ["demo_1/obs/robot0_eye_in_hand_image", "image size"],
+    ),
     ("nan-obs", lambda f: _set_step(f, POS, 5, 1, np.nan), ["demo_1/obs/robot0_eef_pos", "NaN or inf at step 5"]),
-    ("inf-action", lambda f: _set_step(f, "data/demo_1/actions_10d", 7, 0, np.inf), ["demo_1/actions_10d", "NaN or inf at step 7"]),
+    (
+        "inf-action",
+        lambda f: _set_step(f, "data/demo_1/actions_10d", 7, 0, np.inf),
+        ["demo_1/actions_10d", "NaN or inf at step 7"],
+    ),
     ("zero-length", _zero_length, ["demo_1", "zero-length"]),
-    ("length-mismatch", lambda f: _replace(f, POS, f[POS][()][:-1]), ["demo_1/obs/robot0_eef_pos", "steps but actions_10d has"]),
-    ("num-samples-mismatch", lambda f: f["data/demo_1"].attrs.__setitem__("num_samples", 3), ["demo_1", "num_samples = 3"]),
-    ("non-unit-quaternion", lambda f: _scale_step(f, QUAT, 3, 1.1), ["demo_1/obs/robot0_eef_quat", "non-unit quaternion at step 3"]),
-    ("rot6d-not-orthonormal", lambda f: _scale_step(f, "data/demo_1/actions_10d", 2, 1.2, slice(3, 6)), ["demo_1/actions_10d", "not orthonormal at step 2"]),
+    (
+        "length-mismatch",
+        lambda f: _replace(f, POS, f[POS][()][:-1]),
+        ["demo_1/obs/robot0_eef_pos", "steps but actions_10d has"],
+    ),
+    (
+        "num-samples-mismatch",
+        lambda f: f["data/demo_1"].attrs.__setitem__("num_samples", 3),
+        ["demo_1", "num_samples = 3"],
+    ),
+    (
+        "non-unit-quaternion",
+        lambda f: _scale_step(f, QUAT, 3, 1.1),
+        ["demo_1/obs/robot0_eef_quat", "non-unit quaternion at step 3"],
+    ),
+    (
+        "rot6d-not-orthonormal",
+        lambda f: _scale_step(f, "data/demo_1/actions_10d", 2, 1.2, slice(3, 6)),
+        ["demo_1/actions_10d", "not orthonormal at step 2"],
+    ),
     ("rot6d-degenerate", _parallel_columns, ["demo_1/actions_10d", "not orthonormal at step 4", "det"]),
-    ("10d-disagrees-with-7d", lambda f: _set_step(f, "data/demo_1/actions_10d", 6, 0, 5.0), ["demo_1/actions_10d", "disagrees", "step 6"]),
+    (
+        "10d-disagrees-with-7d",
+        lambda f: _set_step(f, "data/demo_1/actions_10d", 6, 0, 5.0),
+        ["demo_1/actions_10d", "disagrees", "step 6"],
+    ),
     ("missing-data-group", lambda f: f.__delitem__("data"), ["missing group 'data'"]),
     ("bad-env-args", lambda f: f["data"].attrs.__setitem__("env_args", "{not json"), ["env_args", "JSON"]),
 ]
@@ -132,7 +176,11 @@ def test_empty_mask_and_unknown_mask(make_file):
     with h5py.File(path, "a") as f:
         f.create_dataset("mask/empty", data=np.array([], dtype="S8"))
         f.create_dataset("mask/ghost", data=np.array([b"demo_0", b"demo_99"]))
-    for key, expected in [("empty", "mask/empty: the mask is empty"), ("ghost", "mask/ghost lists 1 demo(s) not in 'data'"), ("nope", "mask/nope: no such mask")]:
+    for key, expected in [
+        ("empty", "mask/empty: the mask is empty"),
+        ("ghost", "mask/ghost lists 1 demo(s) not in 'data'"),
+        ("nope", "mask/nope: no such mask"),
+    ]:
         with pytest.raises(DatasetError, match=re.escape(expected)):
             build_datasets(DataConfig(path=path, filter_key=key))
     problems = check(path)
@@ -163,7 +211,10 @@ def test_delta_file_with_actions_10d_uses_them(make_file):
 
 
 def test_base_frame_absolute_actions_are_refused(make_file):
-    env_args = {"env_name": "Lift", "env_kwargs": {"controller_configs": {"body_parts": {"right": {"type": "OSC_POSE", "input_type": "absolute"}}}}}
+    env_args = {
+        "env_name": "Lift",
+        "env_kwargs": {"controller_configs": {"body_parts": {"right": {"type": "OSC_POSE", "input_type": "absolute"}}}},
+    }
     path = make_file(actions="7d", env_args=env_args)
     with pytest.raises(DatasetError, match="robot base frame"):
         build_datasets(DataConfig(path=path))
@@ -200,7 +251,9 @@ def test_check_collects_every_problem(make_file):
     assert "more problem" not in str(info.value)
     with h5py.File(path, "a") as f:
         del f["data/demo_1/obs/robot0_gripper_qpos"]
-    with pytest.raises(DatasetError, match=r"demo_1/obs/robot0_gripper_qpos.*and 1 more problem\(s\): run `isp data check"):
+    with pytest.raises(
+        DatasetError, match=r"demo_1/obs/robot0_gripper_qpos.*and 1 more problem\(s\): run `isp data check"
+    ):
         build_datasets(DataConfig(path=path))
 
 

@@ -28,7 +28,9 @@ def decoded_images(path, tmp_path=None, **config) -> tuple[np.ndarray, tuple[str
 
 @pytest.mark.parametrize("cache", [False, True])
 def test_foreign_robosuite_images_are_flipped_upright(tmp_path, cache):
-    path = write_robomimic_file(tmp_path / "mimicgen_like.hdf5", n_demos=1, length=6, image_size=(10, 12), image_convention=None)
+    path = write_robomimic_file(
+        tmp_path / "mimicgen_like.hdf5", n_demos=1, length=6, image_size=(10, 12), image_convention=None
+    )
     raw = stored_images(path)
     images, (convention, why) = decoded_images(path, tmp_path / "cache" if cache else None)
     assert convention == "opengl" and "robosuite" in why
@@ -76,7 +78,9 @@ def test_camera_pipeline_is_applied_when_decoding(tmp_path):
     images, _ = decoded_images(path, tmp_path / "cache", camera_crop=16, camera_resize=8)
     assert images.shape == (70, 8, 8, 3)
     np.testing.assert_array_equal(images, CameraPipeline(crop=16, resize=8)(raw))
-    with pytest.raises(DatasetError, match=r"real.hdf5: obs/robot0_eye_in_hand_image: .*smaller than the camera crop 32x32"):
+    with pytest.raises(
+        DatasetError, match=r"real.hdf5: obs/robot0_eye_in_hand_image: .*smaller than the camera crop 32x32"
+    ):
         decoded_images(path, camera_crop=32)
     with pytest.raises(ConfigError, match="camera pipeline"):
         DataConfig(path="x.hdf5", camera_resize=0)

@@ -66,7 +66,9 @@ def test_padding_at_both_ends(make_file, n_obs_steps, pad_after):
     # start of demo_1: the first T - 1 observations and actions repeat step 0
     assert first["obs_is_pad"].tolist() == [True] * before + [False]
     assert first["action_is_pad"].tolist() == [True] * before + [False] * (horizon - before)
-    np.testing.assert_array_equal(first["obs"]["eef_pos"].numpy(), np.repeat(demo["eef_pos"][:1], n_obs_steps, 0).astype(np.float32))
+    np.testing.assert_array_equal(
+        first["obs"]["eef_pos"].numpy(), np.repeat(demo["eef_pos"][:1], n_obs_steps, 0).astype(np.float32)
+    )
     expected = np.concatenate([np.repeat(demo["action"][:1], before, 0), demo["action"][: horizon - before]])
     np.testing.assert_array_equal(first["action"].numpy(), expected.astype(np.float32))
     # end of demo_1: the last pad_after actions repeat the last step; observations are never padded here
@@ -112,7 +114,10 @@ def test_split_by_episode_and_normaliser(make_file):
     assert other.demo_names != val.demo_names
     # normaliser: centre = workspace centre, one scale, training positions fill [-1, 1] exactly
     assert normalizer.center == (0.0, 0.0, 0.8)
-    center, scale = torch.tensor(normalizer.center, dtype=torch.float64), torch.tensor(normalizer.scale, dtype=torch.float64)
+    center, scale = (
+        torch.tensor(normalizer.center, dtype=torch.float64),
+        torch.tensor(normalizer.scale, dtype=torch.float64),
+    )
     extremes = []
     for i in range(len(train)):
         item = train[i]
@@ -120,7 +125,12 @@ def test_split_by_episode_and_normaliser(make_file):
         extremes.append(normalize_action(item["action"].double(), center, scale)[:, :3].abs().max())
     assert max(extremes) == pytest.approx(1.0, abs=1e-9)
     store = train.store
-    frames = np.concatenate([np.arange(s, s + n) for s, n in zip(store.episode_starts[train.episodes], store.episode_lengths[train.episodes])])
+    frames = np.concatenate(
+        [
+            np.arange(s, s + n)
+            for s, n in zip(store.episode_starts[train.episodes], store.episode_lengths[train.episodes])
+        ]
+    )
     positions = np.concatenate([store.arrays["eef_pos"][frames], store.arrays["action"][frames, :3]]).astype(np.float64)
     assert np.abs(positions - np.array([0, 0, 0.8])).max() == pytest.approx(normalizer.scale, rel=0, abs=0)
 
@@ -177,7 +187,11 @@ def test_batch_matches_the_policy_api(make_file):
     train, _, normalizer = build_datasets(DataConfig(path=path, rotation_augmentation=True))
     batch = next(iter(make_dataloader(train, batch_size=5, seed=0)))
     assert batch["obs"]["image"].shape == (5, 2, 3, 12, 12)
-    assert batch["action"].shape == (5, 16, 10) and batch["action_is_pad"].shape == (5, 16) and batch["obs_is_pad"].shape == (5, 2)
+    assert (
+        batch["action"].shape == (5, 16, 10)
+        and batch["action_is_pad"].shape == (5, 16)
+        and batch["obs_is_pad"].shape == (5, 2)
+    )
     policy = Policy(PolicyConfig(n_obs_steps=2, horizon=16, image_shape=(3, 10, 10)))
     policy.set_normalizer(normalizer)
     obs = policy.normalize_obs(batch["obs"])  # raises on any layout mismatch

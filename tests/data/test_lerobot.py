@@ -18,7 +18,7 @@ import pytest
 from isp.cli import main
 from isp.data import DataConfig, check, inspect
 from isp.data.lerobot.video import decode_span, encode
-from isp.data.lerobot.writer import export_lerobot, export_robomimic
+from isp.data.lerobot.writer import export_lerobot
 from isp.data.store import load_store
 from isp.errors import ConfigError, DatasetError
 from isp.geometry.rotations import matrix_to_rot6d, rotvec_to_matrix
@@ -91,7 +91,11 @@ def test_info_needs_no_mapping(capsys):
     info = inspect(FIXTURE)
     assert info["format"] == "lerobot v3.0" and info["fps"] == fixture.FPS
     assert info["n_demos"] == 3 and info["n_steps"] == sum(fixture.LENGTHS)
-    assert info["features"]["observation.state"] == {"dtype": "float32", "shape": [8], "names": fixture.FEATURES["observation.state"]["names"]}
+    assert info["features"]["observation.state"] == {
+        "dtype": "float32",
+        "shape": [8],
+        "names": fixture.FEATURES["observation.state"]["names"],
+    }
     assert info["videos"][VIDEO]["codec"] == "av1"
     assert main(["data", "info", str(FIXTURE)]) == 0
     out = capsys.readouterr().out
@@ -145,11 +149,17 @@ def _nan_state(copy: Path) -> None:
 
 
 def _timestamps(copy: Path) -> None:
-    _rewrite(copy / "data/chunk-000/file-000.parquet", lambda t: _set_column(t, "timestamp", pc.multiply(t.column("timestamp"), 2.0)))
+    _rewrite(
+        copy / "data/chunk-000/file-000.parquet",
+        lambda t: _set_column(t, "timestamp", pc.multiply(t.column("timestamp"), 2.0)),
+    )
 
 
 def _gap(copy: Path) -> None:
-    _rewrite(copy / "meta/episodes/chunk-000/file-000.parquet", lambda t: t.filter(pc.not_equal(t.column("episode_index"), 1)))
+    _rewrite(
+        copy / "meta/episodes/chunk-000/file-000.parquet",
+        lambda t: t.filter(pc.not_equal(t.column("episode_index"), 1)),
+    )
 
 
 def _short_video(copy: Path) -> None:
@@ -159,7 +169,9 @@ def _short_video(copy: Path) -> None:
 
 
 def _length(copy: Path) -> None:
-    _rewrite(copy / "meta/episodes/chunk-000/file-000.parquet", lambda t: _set_column(t, "length", pa.array([12, 17, 14])))
+    _rewrite(
+        copy / "meta/episodes/chunk-000/file-000.parquet", lambda t: _set_column(t, "length", pa.array([12, 17, 14]))
+    )
 
 
 def _unknown_codec(copy: Path) -> None:
@@ -169,11 +181,24 @@ def _unknown_codec(copy: Path) -> None:
 
 # (id, mutation, mapping changes, substrings of the first problem)
 CASES = [
-    ("missing-feature", None, {"lerobot_features": {**MAPPING["lerobot_features"], "eef_pos": "observation.eef_pos"}},
-     ["meta/info.json", "features/observation.eef_pos", "missing feature", "our 'eef_pos'"]),
-    ("shape", None, {"lerobot_features": {**MAPPING["lerobot_features"], "eef_rot": "observation.state[3:6]"}},
-     ["features/observation.state[3:6]", "needs 4 columns (quat_wxyz)", "got 3 of shape (8,)"]),
-    ("nan", _nan_state, {}, ["data/chunk-000/file-000.parquet", "episode 1/observation.state[0:3]", "NaN or inf at step 8", "(16, 3)"]),
+    (
+        "missing-feature",
+        None,
+        {"lerobot_features": {**MAPPING["lerobot_features"], "eef_pos": "observation.eef_pos"}},
+        ["meta/info.json", "features/observation.eef_pos", "missing feature", "our 'eef_pos'"],
+    ),
+    (
+        "shape",
+        None,
+        {"lerobot_features": {**MAPPING["lerobot_features"], "eef_rot": "observation.state[3:6]"}},
+        ["features/observation.state[3:6]", "needs 4 columns (quat_wxyz)", "got 3 of shape (8,)"],
+    ),
+    (
+        "nan",
+        _nan_state,
+        {},
+        ["data/chunk-000/file-000.parquet", "episode 1/observation.state[0:3]", "NaN or inf at step 8", "(16, 3)"],
+    ),
     ("timestamps", _timestamps, {}, ["episode 0/timestamp", "fps 10"]),
     ("episode-gap", _gap, {}, ["meta/episodes", "episode index gap: [1] missing"]),
     ("video-short", _short_video, {}, ["file-000.mp4", "video shorter than its frames", "episode 2"]),
@@ -206,7 +231,7 @@ def test_train_cli_refuses_a_directory_without_meta(tmp_path: Path, capsys):
 def _smooth_images(path: Path) -> None:
     """Replace a synthetic file's noise images by smooth moving bands (what video codecs keep)."""
     with h5py.File(path, "r+") as f:
-        for name, demo in f["data"].items():
+        for demo in f["data"].values():
             key = "obs/robot0_eye_in_hand_image"
             n, h, w, _ = demo[key].shape
             y, x = np.mgrid[0:h, 0:w] / h
@@ -228,7 +253,9 @@ def test_export_to_lerobot_and_back(tmp_path: Path, make_file, capsys):
     assert b.episode_lengths.tolist() == a.episode_lengths.tolist()
     for key in ("eef_pos", "eef_quat", "gripper_qpos", "action"):
         np.testing.assert_allclose(b.arrays[key], a.arrays[key], atol=1e-6)
-    assert np.abs(b.arrays["image"].astype(np.float64) - a.arrays["image"]).mean() < 10.0  # AV1 crf 30 at 16x16; one frame off: ~27
+    assert (
+        np.abs(b.arrays["image"].astype(np.float64) - a.arrays["image"]).mean() < 10.0
+    )  # AV1 crf 30 at 16x16; one frame off: ~27
     back = tmp_path / "back.hdf5"
     assert main(["export", "--format", "robomimic", str(lerobot_dir), str(back)]) == 0
     assert check(back) == []
@@ -244,12 +271,20 @@ def test_train_config_stores_the_mapping(tmp_path: Path, make_file):
     from isp.train.config import build_run_config
 
     exported = export_lerobot(make_file(n_demos=2, image_size=16), tmp_path / "exported", fps=20)
-    assert build_run_config("isp_so2", exported).to_dict()["data"]["lerobot_features"] == EXPORT_MAPPING["lerobot_features"]
+    assert (
+        build_run_config("isp_so2", exported).to_dict()["data"]["lerobot_features"]
+        == EXPORT_MAPPING["lerobot_features"]
+    )
 
-    run = build_run_config("isp_so2", FIXTURE, overrides={
-        "data.lerobot_features": ",".join(f"{k}={v}" for k, v in MAPPING["lerobot_features"].items()),
-        "data.lerobot_rotation": "quat_wxyz", "data.lerobot_action_rotation": "rotvec",
-    })
+    run = build_run_config(
+        "isp_so2",
+        FIXTURE,
+        overrides={
+            "data.lerobot_features": ",".join(f"{k}={v}" for k, v in MAPPING["lerobot_features"].items()),
+            "data.lerobot_rotation": "quat_wxyz",
+            "data.lerobot_action_rotation": "rotvec",
+        },
+    )
     saved = run.to_dict()["data"]
     assert saved["lerobot_features"] == MAPPING["lerobot_features"] and saved["lerobot_rotation"] == "quat_wxyz"
 
@@ -259,16 +294,23 @@ def test_reads_v21_layout(tmp_path: Path):
     root = tmp_path / "v21"
     (root / "meta").mkdir(parents=True)
     info = json.loads((FIXTURE / "meta/info.json").read_text())
-    info.update(codebase_version="v2.1", data_path="data/chunk-{episode_chunk:03d}/episode_{episode_index:06d}.parquet",
-                video_path="videos/chunk-{episode_chunk:03d}/{video_key}/episode_{episode_index:06d}.mp4")
+    info.update(
+        codebase_version="v2.1",
+        data_path="data/chunk-{episode_chunk:03d}/episode_{episode_index:06d}.parquet",
+        video_path="videos/chunk-{episode_chunk:03d}/{video_key}/episode_{episode_index:06d}.mp4",
+    )
     (root / "meta/info.json").write_text(json.dumps(info))
-    lines = [json.dumps({"episode_index": i, "tasks": [fixture.TASK], "length": n}) for i, n in enumerate(fixture.LENGTHS)]
+    lines = [
+        json.dumps({"episode_index": i, "tasks": [fixture.TASK], "length": n}) for i, n in enumerate(fixture.LENGTHS)
+    ]
     (root / "meta/episodes.jsonl").write_text("\n".join(lines) + "\n")
     data = pq.read_table(FIXTURE / "data/chunk-000/file-000.parquet")
     v3 = load_store(config())
-    for i, n in enumerate(fixture.LENGTHS):
+    for i in range(len(fixture.LENGTHS)):
         (root / "data/chunk-000").mkdir(parents=True, exist_ok=True)
-        pq.write_table(data.filter(pc.equal(data.column("episode_index"), i)), root / f"data/chunk-000/episode_{i:06d}.parquet")
+        pq.write_table(
+            data.filter(pc.equal(data.column("episode_index"), i)), root / f"data/chunk-000/episode_{i:06d}.parquet"
+        )
         frames = v3.arrays["image"][v3.episode_starts[i] : v3.episode_ends[i]].transpose(0, 2, 3, 1)
         encode(root / f"videos/chunk-000/{VIDEO}/episode_{i:06d}.mp4", list(frames), fixture.FPS, "libsvtav1", 30, 2)
     v21 = load_store(config(root))

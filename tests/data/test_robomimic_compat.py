@@ -24,8 +24,15 @@ LOW_DIM = [DEFAULT_OBS_KEYS[k] for k in ("eef_pos", "eef_quat", "gripper_qpos")]
 def _sequence_dataset(path: Path, dataset_keys: tuple[str, ...]):
     obs_utils.initialize_obs_utils_with_obs_specs({"obs": {"low_dim": LOW_DIM, "rgb": [IMAGE]}})
     return robomimic_dataset.SequenceDataset(
-        hdf5_path=str(path), obs_keys=[IMAGE, *LOW_DIM], dataset_keys=dataset_keys, frame_stack=2, seq_length=16,
-        pad_frame_stack=True, pad_seq_length=True, load_next_obs=True, hdf5_cache_mode=None,
+        hdf5_path=str(path),
+        obs_keys=[IMAGE, *LOW_DIM],
+        dataset_keys=dataset_keys,
+        frame_stack=2,
+        seq_length=16,
+        pad_frame_stack=True,
+        pad_seq_length=True,
+        load_next_obs=True,
+        hdf5_cache_mode=None,
     )
 
 
@@ -46,8 +53,15 @@ def _demos(path: Path, action_key: str) -> list[dict[str, np.ndarray]]:
 
     with h5py.File(path) as f:
         names = sorted(f["data"], key=lambda name: int(name.split("_")[1]))
-        return [{"eef_pos": f[f"data/{n}/obs/{LOW_DIM[0]}"][()], "next_eef_pos": f[f"data/{n}/next_obs/{LOW_DIM[0]}"][()],
-                 action_key: f[f"data/{n}/{action_key}"][()], "dones": f[f"data/{n}/dones"][()]} for n in names]
+        return [
+            {
+                "eef_pos": f[f"data/{n}/obs/{LOW_DIM[0]}"][()],
+                "next_eef_pos": f[f"data/{n}/next_obs/{LOW_DIM[0]}"][()],
+                action_key: f[f"data/{n}/{action_key}"][()],
+                "dones": f[f"data/{n}/dones"][()],
+            }
+            for n in names
+        ]
 
 
 def _check_frames(dataset, demos: list[dict[str, np.ndarray]], action_key: str) -> None:
@@ -58,7 +72,9 @@ def _check_frames(dataset, demos: list[dict[str, np.ndarray]], action_key: str) 
     for i, (demo, t) in enumerate(frames):
         item = dataset[i]
         np.testing.assert_allclose(item["obs"][LOW_DIM[0]][1], demo["eef_pos"][t], atol=1e-6, err_msg=f"item {i}")
-        np.testing.assert_allclose(item["next_obs"][LOW_DIM[0]][1], demo["next_eef_pos"][t], atol=1e-6, err_msg=f"item {i}")
+        np.testing.assert_allclose(
+            item["next_obs"][LOW_DIM[0]][1], demo["next_eef_pos"][t], atol=1e-6, err_msg=f"item {i}"
+        )
         np.testing.assert_allclose(item[action_key][1], demo[action_key][t], atol=1e-6, err_msg=f"item {i}")
         assert item["dones"][1] == demo["dones"][t], f"item {i}"
 

@@ -46,7 +46,7 @@ def test_permutation_rotates_signals():
     rz = rotation_about_z(math.pi / 2)
     signal = points[:, 0] + 2 * points[:, 1] ** 2 + points[:, 2]  # f(p)
     rotated = signal[torch.argsort(perm)]  # (Rz f)(p) = f(Rz^-1 p)
-    expected = (points @ rz)  # rows are Rz^-1 p
+    expected = points @ rz  # rows are Rz^-1 p
     assert torch.allclose(rotated, expected[:, 0] + 2 * expected[:, 1] ** 2 + expected[:, 2], atol=1e-14)
 
 

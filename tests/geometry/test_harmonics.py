@@ -60,7 +60,9 @@ def test_matches_e3nn_wigner_D(rotations):
 def test_homomorphism_and_orthogonality(rotations):
     g = torch.Generator().manual_seed(1)
     R1, R2 = rotations, rotations[torch.randperm(len(rotations), generator=g)]
-    for l, (D1, D2, D12) in enumerate(zip(wigner_D_list(R1, LMAX), wigner_D_list(R2, LMAX), wigner_D_list(R1 @ R2, LMAX))):
+    for l, (D1, D2, D12) in enumerate(
+        zip(wigner_D_list(R1, LMAX), wigner_D_list(R2, LMAX), wigner_D_list(R1 @ R2, LMAX))
+    ):
         assert (D12 - D1 @ D2).abs().max() < 1e-12, l
         eye = torch.eye(2 * l + 1, dtype=torch.float64)
         assert (D1 @ D1.transpose(-1, -2) - eye).abs().max() < 1e-12, l
@@ -121,7 +123,9 @@ def test_flat_wigner_evaluates_signals_and_round_trips():
     # left translation: f(h^-1 g) has coefficients D(h)^T acting on each block's rows
     h = R[0]
     shifted = flat_wigner(h.T @ R, LMAX) @ F
-    F_h = torch.cat([(D @ F[s].reshape(D.shape)).flatten() for s, D in zip(so3_block_slices(LMAX), wigner_D_list(h, LMAX))])
+    F_h = torch.cat(
+        [(D @ F[s].reshape(D.shape)).flatten() for s, D in zip(so3_block_slices(LMAX), wigner_D_list(h, LMAX))]
+    )
     assert torch.allclose(shifted, W @ F_h, atol=1e-11)
 
 

@@ -3,10 +3,24 @@
 import pytest
 import torch
 
-from isp.geometry.groups import cyclic_group_z, icosahedral_group, left_action_permutation, orbit_set, so3_orbit_grid, spread_offsets
+from isp.geometry.groups import (
+    cyclic_group_z,
+    icosahedral_group,
+    left_action_permutation,
+    orbit_set,
+    so3_orbit_grid,
+    spread_offsets,
+)
 from isp.geometry.harmonics import flat_wigner, rotate_so3_coefficients
 from isp.geometry.rotations import random_rotations
-from isp.nn.group_sampling import FrameDecoder, GroupSampler, IrrepsEmbedding, IrrepsToSO3, frames_to_vectors, vectors_to_frames
+from isp.nn.group_sampling import (
+    FrameDecoder,
+    GroupSampler,
+    IrrepsEmbedding,
+    IrrepsToSO3,
+    frames_to_vectors,
+    vectors_to_frames,
+)
 
 LMAX = 6
 

@@ -38,8 +38,9 @@ def smooth_image(size: int, angle: float, width: float | None = None, seed: int 
     dy, dx = torch.meshgrid(offsets, offsets, indexing="ij")
     c, s = math.cos(angle), math.sin(angle)
     ry, rx = c * dy + s * dx, -s * dy + c * dx  # r^-1 y, the convention of steerable_basis
-    blobs = torch.exp(-((ry[None] - centres[:, 0, None, None]) ** 2 + (rx[None] - centres[:, 1, None, None]) ** 2)
-                      / (2 * width**2))
+    blobs = torch.exp(
+        -((ry[None] - centres[:, 0, None, None]) ** 2 + (rx[None] - centres[:, 1, None, None]) ** 2) / (2 * width**2)
+    )
     disc = torch.sigmoid((0.45 * size - torch.sqrt(dy**2 + dx**2)) / 1.5)
     return (torch.einsum("ck,kyx->cyx", amplitude, blobs) * disc)[None]
 
@@ -89,8 +90,9 @@ def test_layers_commute_with_rot90(layer, fields_in, fields_out, generator):
 @pytest.mark.parametrize("field_norm, activation", [(False, "relu"), (True, "relu"), (False, "elu")])
 @pytest.mark.parametrize("size", [44, 46])  # 46 takes the odd-size pooling path (42 -> 21 -> 11 -> 6)
 def test_encoder_is_exactly_rot90_equivariant(size, field_norm, activation, generator):
-    encoder = C8ImageEncoder(TINY, out_channels=6, generator=generator, field_norm=field_norm,
-                             activation=activation).double()
+    encoder = C8ImageEncoder(
+        TINY, out_channels=6, generator=generator, field_norm=field_norm, activation=activation
+    ).double()
     for module in encoder.modules():  # trained-looking norms: per-field scales and shifts not 1 and 0
         if isinstance(module, FieldNorm):
             module.weight.data.uniform_(0.5, 1.5, generator=generator)
@@ -100,8 +102,10 @@ def test_encoder_is_exactly_rot90_equivariant(size, field_norm, activation, gene
     assert out.shape == (2, 6, C8ImageEncoder.output_size(size), C8ImageEncoder.output_size(size))
     assert out.abs().sum() > 0
     errors = [relative(encoder(torch.rot90(image, k, (-2, -1))), torch.rot90(out, k, (-2, -1))) for k in range(4)]
-    print(f"\nC8 encoder (field_norm={field_norm}, {activation}), image {size}x{size}, rot90 k=0..3 relative error: "
-          f"{['%.1e' % e for e in errors]}")
+    print(
+        f"\nC8 encoder (field_norm={field_norm}, {activation}), image {size}x{size}, rot90 k=0..3 relative error: "
+        f"{[f'{e:.1e}' for e in errors]}"
+    )
     assert max(errors) <= 1e-10
     # a test that can fail: the output is not invariant to rotation without the spatial turn
     assert relative(encoder(torch.rot90(image, 1, (-2, -1))), out) > 1e-3
@@ -155,8 +159,10 @@ def test_45_degree_error_is_reported(generator):
     y, y_turned = lift(image)[..., 18, 18, None, None], lift(turned)[..., 18, 18, None, None]
     # the centre pixel (fixed by every turn) of a 45-degree-rotated field has its channels shifted by one
     errors = {shift: relative(y_turned, roll_fields(y, shift)) for shift in range(8)}
-    print(f"\nlifting layer, 45-degree turn, centre-pixel error by channel shift: "
-          f"{ {k: round(v, 3) for k, v in errors.items()} }")
+    print(
+        f"\nlifting layer, 45-degree turn, centre-pixel error by channel shift: "
+        f"{ {k: round(v, 3) for k, v in errors.items()} }"
+    )
     assert min(errors, key=errors.get) == 1
     assert errors[1] > 1e-2  # but not exactly: a 45-degree turn of a pixel grid resamples (measured 0.044)
 
@@ -165,8 +171,10 @@ def test_45_degree_error_is_reported(generator):
     out, out_turned = encoder(image), encoder(turned)
     error_45 = relative(out_turned[..., 3, 3], out[..., 3, 3])  # the centre cell is fixed by any turn
     error_90 = relative(encoder(smooth_image(76, math.pi / 2))[..., 3, 3], out[..., 3, 3])
-    print(f"C8 encoder on a smooth 76x76 image, centre cell of the invariant map: "
-          f"45-degree relative error {error_45:.2e}, 90-degree {error_90:.1e}")
+    print(
+        f"C8 encoder on a smooth 76x76 image, centre cell of the invariant map: "
+        f"45-degree relative error {error_45:.2e}, 90-degree {error_90:.1e}"
+    )
     assert error_90 < 1e-10
     assert 1e-3 < error_45 < 0.2  # 45 degrees is outside C4's exact pixel permutations (measured 0.028)
 

@@ -41,8 +41,9 @@ def smooth_image(size: int, angle: float, seed: int = 1) -> torch.Tensor:
     dy, dx = torch.meshgrid(offsets, offsets, indexing="ij")
     c, s = math.cos(angle), math.sin(angle)
     ry, rx = c * dy + s * dx, -s * dy + c * dx
-    blobs = torch.exp(-((ry[None] - centres[:, :1, None]) ** 2 + (rx[None] - centres[:, 1:, None]) ** 2)
-                      / (2 * (size / 10) ** 2))
+    blobs = torch.exp(
+        -((ry[None] - centres[:, :1, None]) ** 2 + (rx[None] - centres[:, 1:, None]) ** 2) / (2 * (size / 10) ** 2)
+    )
     disc = torch.sigmoid((0.45 * size - torch.sqrt(dy**2 + dx**2)) / 1.5)
     return (torch.einsum("ck,kyx->cyx", amplitude, blobs) * disc)[None]
 
@@ -111,7 +112,7 @@ def test_harmonic_transform_is_component_normalised_and_turns_exactly(generator)
     assert basis.shape == (400, sh_dim(6)) and basis.dtype == torch.float64
     start = 0
     for l in range(7):
-        block = basis[:, start:start + 2 * l + 1] * 400
+        block = basis[:, start : start + 2 * l + 1] * 400
         assert torch.allclose(block.square().sum(-1), torch.full((400,), 2.0 * l + 1, dtype=torch.float64))
         start += 2 * l + 1
     signal = torch.randn(3, 2, 400, generator=generator, dtype=torch.float64)
@@ -156,7 +157,7 @@ def test_proposition_2_exact_for_quarter_rolls(encoder, generator):
     for k in range(1, 4):
         rolled = encoder(torch.rot90(images, k, (-2, -1)), rotations @ rotation_about_z(k * math.pi / 2))
         errors.append(relative(rolled, out))
-    print(f"\nProposition 2, 90/180/270-degree camera rolls: relative errors {['%.1e' % e for e in errors]}")
+    print(f"\nProposition 2, 90/180/270-degree camera rolls: relative errors {[f'{e:.1e}' for e in errors]}")
     assert max(errors) <= 1e-10
     # the roll in the other sense is not a symmetry
     wrong = encoder(torch.rot90(images, 1, (-2, -1)), rotations @ rotation_about_z(-math.pi / 2))
@@ -165,8 +166,9 @@ def test_proposition_2_exact_for_quarter_rolls(encoder, generator):
 
 def test_proposition_2_at_45_degrees_is_reported(generator):
     # a few fields per stage: with 2-3 fields the CNN's own 45-degree error dominates (~40% at the centre)
-    encoder = ImageToSphereEncoder(image_shape=(3, 76, 76), channels=(4, 4, 8, 8, 16), out_channels=8,
-                                   generator=generator).double()
+    encoder = ImageToSphereEncoder(
+        image_shape=(3, 76, 76), channels=(4, 4, 8, 8, 16), out_channels=8, generator=generator
+    ).double()
     rotations = random_rotations(1, generator)
     image = smooth_image(76, 0.0)
     out = encoder(image, rotations)
@@ -175,8 +177,10 @@ def test_proposition_2_at_45_degrees_is_reported(generator):
     rolled_45 = encoder(smooth_image(76, math.pi / 4), rotations @ rotation_about_z(math.pi / 4))
     error_45_l1 = relative(rolled_45[..., 1:], out[..., 1:])  # without the roll-invariant l = 0 part
     uncorrected = relative(encoder(smooth_image(76, math.pi / 4), rotations), out)
-    print(f"\nProposition 2 on a smooth 76x76 image (paper grid, lmax 6): 90-degree roll {error_90:.1e}, "
-          f"45-degree roll {error_45:.2e} (l >= 1 only: {error_45_l1:.2e}; without the R_x update: {uncorrected:.2e})")
+    print(
+        f"\nProposition 2 on a smooth 76x76 image (paper grid, lmax 6): 90-degree roll {error_90:.1e}, "
+        f"45-degree roll {error_45:.2e} (l >= 1 only: {error_45_l1:.2e}; without the R_x update: {uncorrected:.2e})"
+    )
     assert error_90 <= 1e-10
     assert error_45 > 1e-2 and error_45_l1 > 1e-2  # a 45-degree roll is not exact (measured 0.082 and 0.11)
     # the 45-degree update of R_x is the right compensation: better than none and than a quarter turn
@@ -243,7 +247,7 @@ def test_image_axes_and_roll_sense_match_a_render_with_robosuite_mounting():
     def render(quat) -> torch.Tensor:
         scene = f"""<mujoco><visual><global offwidth="48" offheight="48"/></visual><worldbody>
           <light pos="0 0 -1" dir="0 0 1"/>
-          <body name="hand"><camera name="eye" quat="{' '.join(map(str, quat))}" fovy="75"/></body>
+          <body name="hand"><camera name="eye" quat="{" ".join(map(str, quat))}" fovy="75"/></body>
           <geom type="sphere" size="0.08" pos="0.3 0 1" rgba="1 0 0 1"/>
           <geom type="sphere" size="0.08" pos="0 0.3 1" rgba="0 1 0 1"/>
           <geom type="box" size="2 2 0.01" pos="0 0 1.5" rgba="0.2 0.2 0.8 1"/></worldbody></mujoco>"""

@@ -3,8 +3,8 @@
 import pytest
 import torch
 
-from isp.geometry.groups import cyclic_group_z, icosahedral_group, so3_orbit_grid
 from isp.geometry.grids import healpix_sphere
+from isp.geometry.groups import cyclic_group_z, icosahedral_group, so3_orbit_grid
 from isp.geometry.harmonics import flat_wigner, rotate_so3_coefficients, rotate_sphere_coefficients, spherical_harmonics
 from isp.geometry.rotations import random_rotations
 from isp.nn.spherical_conv import S2Conv, SO3Activation, SO3Conv, so3_local_grid
@@ -54,7 +54,7 @@ def test_s2conv_is_the_spatial_correlation():
     Y = spherical_harmonics(pts, 2)
     f = Y @ x[0, 0]
     w = conv.kernel()[0, 0]  # SH coefficients of the kernel
-    k_rot = (spherical_harmonics(torch.einsum("gji,pj->gpi", g, pts), 2) @ w)  # k(g^-1 x)
+    k_rot = spherical_harmonics(torch.einsum("gji,pj->gpi", g, pts), 2) @ w  # k(g^-1 x)
     spatial = (k_rot * f).mean(-1)
     fourier = flat_wigner(g, 2) @ conv(x)[0, 0]
     assert torch.allclose(spatial, fourier, atol=1e-3 * fourier.abs().max().item())

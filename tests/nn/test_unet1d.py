@@ -47,7 +47,7 @@ def test_mish_is_torch_mish_in_value_and_gradient():
     from isp.nn.unet1d import Mish
 
     x = (torch.randn(4000, dtype=torch.float64) * 8).requires_grad_()
-    ours, = torch.autograd.grad(Mish()(x).sum(), x)
-    theirs, = torch.autograd.grad(torch.nn.functional.mish(x).sum(), x)
+    (ours,) = torch.autograd.grad(Mish()(x).sum(), x)
+    (theirs,) = torch.autograd.grad(torch.nn.functional.mish(x).sum(), x)
     assert torch.allclose(Mish()(x), torch.nn.functional.mish(x), rtol=0, atol=1e-12)
     assert torch.allclose(ours, theirs, rtol=0, atol=1e-12)

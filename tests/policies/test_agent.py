@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 import torch
+from test_config_and_checkpoints import LinearPolicy  # noqa: F401  (registers test_linear)
 
 from isp.policies import base
 from isp.policies.agent import PolicyAgent
-from test_config_and_checkpoints import LinearPolicy  # noqa: F401  (registers test_linear)
 
 
 def _frame(value: float) -> dict[str, np.ndarray]:
@@ -37,8 +37,11 @@ def test_history_holds_the_last_frames_and_pads_with_the_first():
 
 @pytest.mark.parametrize(
     "key, value, match",
-    [("image", np.zeros((8, 8, 3), dtype=np.float32), "uint8"), ("eef_pos", np.zeros(2), "shape"),
-     ("eef_quat", np.array([np.nan, 0, 0, 1.0]), "NaN")],
+    [
+        ("image", np.zeros((8, 8, 3), dtype=np.float32), "uint8"),
+        ("eef_pos", np.zeros(2), "shape"),
+        ("eef_quat", np.array([np.nan, 0, 0, 1.0]), "NaN"),
+    ],
 )
 def test_bad_frames_are_refused(key, value, match):
     agent = PolicyAgent(base.make_policy("test_linear", preset="tiny"))

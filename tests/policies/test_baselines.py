@@ -2,6 +2,7 @@
 
 import pytest
 import torch
+from transfer_log import count_transfers
 
 import isp
 from isp.errors import ConfigError
@@ -11,7 +12,6 @@ from isp.geometry.normalization import PositionNormalizer
 from isp.geometry.rotations import matrix_to_quat, random_rotations, rot6d_to_matrix, rotation_about_z
 from isp.policies.config import build_config
 from isp.policies.diffusion_policy import DiffusionPolicyConfig
-from transfer_log import count_transfers
 
 METHODS = ["diffusion_policy", "equidiff", "act"]
 CENTER = torch.tensor([0.0, 0.0, 0.8])
@@ -135,8 +135,22 @@ def test_presets_and_defaults():
     assert config.down_dims == (256, 512, 1024) and config.resnet_width == 64 and config.num_keypoints == 32
     assert build_config(DiffusionPolicyConfig, "large").down_dims == (512, 1024, 2048)
     act = isp.policies.base.policy_class("act").config_class()
-    assert (act.hidden_dim, act.enc_layers, act.dec_layers, act.nheads, act.dim_feedforward, act.latent_dim, act.kl_weight) == (
-        512, 4, 7, 8, 3200, 32, 10.0,
+    assert (
+        act.hidden_dim,
+        act.enc_layers,
+        act.dec_layers,
+        act.nheads,
+        act.dim_feedforward,
+        act.latent_dim,
+        act.kl_weight,
+    ) == (
+        512,
+        4,
+        7,
+        8,
+        3200,
+        32,
+        10.0,
     )
     equidiff = isp.policies.base.policy_class("equidiff").config_class()
     assert equidiff.group_order == 8 and equidiff.down_dims == (512, 1024, 2048)
@@ -145,11 +159,20 @@ def test_presets_and_defaults():
 def test_the_cpu_presets_see_and_act_alike():
     """The study compares DP with ISP at their ``cpu`` presets: same observation, action frame,
     input size, target and sampler, so only the networks differ."""
-    keys = ("n_obs_steps", "observed_position", "action_frame", "image_shape", "prediction_type",
-            "num_inference_steps", "horizon", "n_action_steps")
+    keys = (
+        "n_obs_steps",
+        "observed_position",
+        "action_frame",
+        "image_shape",
+        "prediction_type",
+        "num_inference_steps",
+        "horizon",
+        "n_action_steps",
+    )
     configs = [isp.make_policy(name, "cpu").config for name in ("diffusion_policy", "isp_so2", "isp_so3")]
     assert len({tuple(getattr(c, k) for k in keys) for c in configs}) == 1, [
-        {k: getattr(c, k) for k in keys} for c in configs]
+        {k: getattr(c, k) for k in keys} for c in configs
+    ]
 
 
 def _relative_error(policy, obs, noisy, k, g):
@@ -170,7 +193,9 @@ def test_equidiff_is_c8_equivariant(generator):
     errors = [_relative_error(policy, obs, noisy, k, g) for g in group]
     print("EquiDiff C8 errors:", " ".join(f"{e:.1e}" for e in errors))
     assert max(errors) <= 1e-8
-    outside = [_relative_error(policy, obs, noisy, k, g) for g in [rotation_about_z(0.3), *random_rotations(2, generator)]]
+    outside = [
+        _relative_error(policy, obs, noisy, k, g) for g in [rotation_about_z(0.3), *random_rotations(2, generator)]
+    ]
     print("EquiDiff errors outside C8 (z 0.3 rad, 2 random):", " ".join(f"{e:.2e}" for e in outside))
     assert min(outside) > 1e-4  # not equivariant there (measured 4.8e-3 for the 0.3 rad turn)
 
@@ -226,8 +251,21 @@ def test_diffusion_policy_delta_predicts_in_the_gripper_frame(generator):
     moved = policy.action_to_model(rotate_observation(obs, g), rotate_action(action, g))
     torch.testing.assert_close(moved, model, atol=1e-12, rtol=0)
     # at the current pose the relative chunk is the identity pose
-    here = torch.cat([obs["eef_pos"][:, -1:], policy.current_pose(obs)[1][..., 0], policy.current_pose(obs)[1][..., 1], action[:, :1, 9:]], -1)
-    torch.testing.assert_close(policy.action_to_model(obs, here)[..., :9], torch.tensor([0.0] * 3 + [1, 0, 0, 0, 1, 0]).double().expand(3, 1, 9), atol=1e-12, rtol=0)
+    here = torch.cat(
+        [
+            obs["eef_pos"][:, -1:],
+            policy.current_pose(obs)[1][..., 0],
+            policy.current_pose(obs)[1][..., 1],
+            action[:, :1, 9:],
+        ],
+        -1,
+    )
+    torch.testing.assert_close(
+        policy.action_to_model(obs, here)[..., :9],
+        torch.tensor([0.0] * 3 + [1, 0, 0, 0, 1, 0]).double().expand(3, 1, 9),
+        atol=1e-12,
+        rtol=0,
+    )
     world = tiny("diffusion_policy")
     assert torch.equal(world.action_to_model(obs, action), action)
     assert torch.isfinite(policy.compute_loss(batch_for(policy, 2, generator)))

@@ -31,7 +31,9 @@ class LinearPolicy(base.Policy):
 
     def __init__(self, config: LinearConfig):
         super().__init__(config)
-        self.net = nn.Sequential(nn.Linear(9 * config.n_obs_steps, config.hidden), nn.Linear(config.hidden, 10 * config.horizon))
+        self.net = nn.Sequential(
+            nn.Linear(9 * config.n_obs_steps, config.hidden), nn.Linear(config.hidden, 10 * config.horizon)
+        )
         self.tied = self.net[0]  # a tied module: weights shared in the state dict
 
     def _features(self, obs):
@@ -72,8 +74,13 @@ def test_build_config_presets_and_overrides():
 
 @pytest.mark.parametrize(
     "kwargs, match",
-    [({"hiden": 3}, "unknown config key"), ({"hidden": "3.5"}, "integer"), ({"use_bias": "maybe"}, "true/false"),
-     ({"image_shape": "3,8"}, "expected 3 values"), ({"n_action_steps": 20}, "n_action_steps")],
+    [
+        ({"hiden": 3}, "unknown config key"),
+        ({"hidden": "3.5"}, "integer"),
+        ({"use_bias": "maybe"}, "true/false"),
+        ({"image_shape": "3,8"}, "expected 3 values"),
+        ({"n_action_steps": 20}, "n_action_steps"),
+    ],
 )
 def test_config_errors_are_one_line(kwargs, match):
     with pytest.raises(ConfigError, match=match) as info:
@@ -175,4 +182,8 @@ def test_normalisation_commutes_with_rotation_about_centre():
     lhs = policy.normalize_obs(rotate_observation(obs, g, center))["eef_pos"]
     rhs = rotate_observation(policy.normalize_obs(obs), g)["eef_pos"]
     assert torch.allclose(lhs, rhs, atol=1e-12)
-    assert torch.allclose(policy.normalize_action(rotate_action(action, g, center)), rotate_action(policy.normalize_action(action), g), atol=1e-12)
+    assert torch.allclose(
+        policy.normalize_action(rotate_action(action, g, center)),
+        rotate_action(policy.normalize_action(action), g),
+        atol=1e-12,
+    )

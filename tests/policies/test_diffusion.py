@@ -3,9 +3,9 @@ import json
 
 import pytest
 import torch
-from torch import nn
-
 from diffusers.schedulers import scheduling_ddpm
+from torch import nn
+from transfer_log import count_transfers
 
 from isp.errors import ConfigError
 from isp.geometry.normalization import PositionNormalizer
@@ -14,7 +14,6 @@ from isp.nn.unet1d import ConditionalUnet1D
 from isp.policies.config import build_config, config_from_dict
 from isp.policies.diffusion_base import DiffusionConfig, DiffusionPolicyBase, make_scheduler
 from isp.policies.ema import EMA
-from transfer_log import count_transfers
 
 
 @dataclasses.dataclass
@@ -79,7 +78,11 @@ def make_action(B, config, generator):
 
 def test_config_defaults_and_validation():
     config = ToyConfig()
-    assert (config.num_train_timesteps, config.beta_schedule, config.prediction_type) == (100, "squaredcos_cap_v2", "epsilon")
+    assert (config.num_train_timesteps, config.beta_schedule, config.prediction_type) == (
+        100,
+        "squaredcos_cap_v2",
+        "epsilon",
+    )
     assert config.clip_sample and config.sampler == "ddim" and config.inference_steps == 16
     assert build_config(ToyConfig, sampler="ddpm").inference_steps == 100
     with pytest.raises(ConfigError, match="sampler"):
@@ -101,7 +104,9 @@ def test_sampler_loop_matches_diffusers_step(sampler, steps, prediction, generat
     seed = 1234
     ours = policy.sample(obs, generator=torch.Generator().manual_seed(seed))
 
-    z = torch.randn((steps + 1, 3, config.horizon, 10), generator=torch.Generator().manual_seed(seed), dtype=torch.float64)
+    z = torch.randn(
+        (steps + 1, 3, config.horizon, 10), generator=torch.Generator().manual_seed(seed), dtype=torch.float64
+    )
     draws = iter(z[1:])
     monkeypatch.setattr(scheduling_ddpm, "randn_tensor", lambda *args, **kwargs: next(draws))
     scheduler = make_scheduler(config)
@@ -111,7 +116,7 @@ def test_sampler_loop_matches_diffusers_step(sampler, steps, prediction, generat
     scheduler.one = scheduler.final_alpha_cumprod = torch.tensor(1.0, dtype=torch.float64)
     x = z[0]
     cond = policy.encode_obs(obs)
-    for i, t in enumerate(scheduler.timesteps):
+    for t in scheduler.timesteps:
         eps = policy.denoise_with_cond(cond, x, t.expand(3))
         x = scheduler.step(eps, t, x).prev_sample
         if sampler == "ddpm" and t == 0:
@@ -122,7 +127,10 @@ def test_sampler_loop_matches_diffusers_step(sampler, steps, prediction, generat
 def fit_toy(policy, batch, steps: int) -> tuple[float, float]:
     """The loss over 16 fixed draws of noise and step per sample (a low-variance estimate) before and
     after ``steps`` Adam steps on ``batch`` with fresh draws."""
-    big = {"obs": {k: v.repeat(16, *[1] * (v.ndim - 1)) for k, v in batch["obs"].items()}, "action": batch["action"].repeat(16, 1, 1)}
+    big = {
+        "obs": {k: v.repeat(16, *[1] * (v.ndim - 1)) for k, v in batch["obs"].items()},
+        "action": batch["action"].repeat(16, 1, 1),
+    }
 
     def loss_at_fixed_noise() -> float:
         torch.manual_seed(42)
@@ -152,7 +160,7 @@ def test_training_lowers_the_loss_and_predict_action(generator):
     obs = batch["obs"]
     for sampler, steps in [("ddim", 16), ("ddpm", 100)]:
         policy.set_sampler(sampler)
-        assert policy.sampling_tables(torch.device('cpu'), torch.float32)[0].shape == (steps,)
+        assert policy.sampling_tables(torch.device("cpu"), torch.float32)[0].shape == (steps,)
         action = policy.predict_action(obs, generator=torch.Generator().manual_seed(3))
         assert action.shape == (8, config.n_action_steps, 10) and torch.isfinite(action).all()
         rot = rot6d_to_matrix(action[..., 3:9])
@@ -193,7 +201,9 @@ def test_set_sampler_survives_save_and_load(tmp_path, generator, monkeypatch):
     policy.set_sampler("ddpm", 20)
     policy.save_pretrained(tmp_path / "ckpt")
     loaded = base.load_policy(tmp_path / "ckpt")
-    assert loaded.config.sampler == "ddpm" and loaded.sampling_tables(torch.device('cpu'), torch.float32)[0].shape == (20,)
+    assert loaded.config.sampler == "ddpm" and loaded.sampling_tables(torch.device("cpu"), torch.float32)[0].shape == (
+        20,
+    )
     obs = make_obs(2, policy.config, generator)
     a = policy.predict_action(obs, generator=torch.Generator().manual_seed(0))
     b = loaded.predict_action(obs, generator=torch.Generator().manual_seed(0))
@@ -259,13 +269,22 @@ class CopyingPolicy(ToyPolicy):
         return super().denoise_with_cond(cond, noisy_action, timestep) * torch.tensor(1.0).to(noisy_action.device)
 
 
-@pytest.mark.parametrize("objective,sampler,steps,calls", [("diffusion", "ddim", 8, 8), ("diffusion", "ddpm", 10, 10),
-                                                           ("flow_matching", "euler", 4, 4), ("flow_matching", "midpoint", 3, 6)])
+@pytest.mark.parametrize(
+    "objective,sampler,steps,calls",
+    [
+        ("diffusion", "ddim", 8, 8),
+        ("diffusion", "ddpm", 10, 10),
+        ("flow_matching", "euler", 4, 4),
+        ("flow_matching", "midpoint", 3, 6),
+    ],
+)
 def test_no_host_to_device_copies_inside_the_loop(objective, sampler, steps, calls, generator):
     torch.manual_seed(0)
     config = ToyConfig(objective=objective)
     obs = make_obs(2, config, generator)
-    assert count_transfers(ToyPolicy(config).eval(), obs, steps, sampler) == ["aten._to_copy.default"]  # the noise, once
+    assert count_transfers(ToyPolicy(config).eval(), obs, steps, sampler) == [
+        "aten._to_copy.default"
+    ]  # the noise, once
     assert len(count_transfers(CopyingPolicy(config).eval(), obs, steps, sampler)) == calls + 1  # one per network call
 
 
@@ -299,7 +318,7 @@ def test_the_equivariant_clip_commutes_with_rotations_where_a_box_clamp_does_not
     g = random_rotations(4, generator).double().view(4, 1, 3, 3)
     clipped = clip_action_norms(a)
     torch.testing.assert_close(clip_action_norms(rotate_action(a, g)), rotate_action(clipped, g), rtol=0, atol=1e-12)
-    assert clipped[..., :9].unflatten(-1, (3, 3)).norm(dim=-1).max() <= 3 ** 0.5 + 1e-12
+    assert clipped[..., :9].unflatten(-1, (3, 3)).norm(dim=-1).max() <= 3**0.5 + 1e-12
     assert clipped[..., 9].abs().max() <= 1 and torch.equal(clipped[..., 9], a[..., 9].clamp(-1, 1))
     for dtype in (torch.float64, torch.float32):  # inside the box: bit for bit unchanged
         inside = 2 * torch.rand(4, 16, 10, generator=generator, dtype=dtype) - 1
@@ -314,7 +333,9 @@ def test_flow_matching_config_and_validation():
     flow = build_config(ToyConfig, objective="flow_matching")
     assert flow.sampling_method == "euler" and flow.inference_steps == 16
     assert build_config(ToyConfig, objective="flow_matching", flow_integrator="midpoint").sampling_method == "midpoint"
-    assert build_config(ToyConfig, objective="flow_matching", num_inference_steps=250).inference_steps == 250  # no K bound
+    assert (
+        build_config(ToyConfig, objective="flow_matching", num_inference_steps=250).inference_steps == 250
+    )  # no K bound
     with pytest.raises(ConfigError, match=r"config key 'objective': 'score' is not one of diffusion, flow_matching"):
         build_config(ToyConfig, objective="score")
     with pytest.raises(ConfigError, match=r"config key 'flow_integrator': 'rk4' is not one of euler, midpoint"):
@@ -328,7 +349,9 @@ def test_set_sampler_takes_the_objectives_own_samplers():
     flow.set_sampler("midpoint", 3)
     assert (flow.config.flow_integrator, flow.config.inference_steps, flow.config.sampler) == ("midpoint", 3, "ddim")
     for name in ("ddim", "ddpm"):
-        with pytest.raises(ConfigError, match=rf"set_sampler\('{name}'\): .*'flow_matching' samples with one of euler, midpoint"):
+        with pytest.raises(
+            ConfigError, match=rf"set_sampler\('{name}'\): .*'flow_matching' samples with one of euler, midpoint"
+        ):
             flow.set_sampler(name, 8)
     with pytest.raises(ValueError, match="no diffusion schedule"):
         flow.sampling_tables(torch.device("cpu"), torch.float32)
@@ -370,8 +393,10 @@ def test_flow_integrators_converge_at_their_order(generator):
     for integrator, order in (("euler", 1), ("midpoint", 2)):
         errors = [float((solve(integrator, n) - reference).abs().max()) for n in (8, 16, 32)]
         ratios = [a / b for a, b in zip(errors, errors[1:])]
-        print(f"\n{integrator}: max errors at 8, 16, 32 steps {', '.join(f'{e:.1e}' for e in errors)}; "
-              f"ratios {', '.join(f'{r:.2f}' for r in ratios)}")
+        print(
+            f"\n{integrator}: max errors at 8, 16, 32 steps {', '.join(f'{e:.1e}' for e in errors)}; "
+            f"ratios {', '.join(f'{r:.2f}' for r in ratios)}"
+        )
         assert all(0.8 * 2**order < r < 1.2 * 2**order for r in ratios), (integrator, errors)
 
 
@@ -426,8 +451,10 @@ def test_a_checkpoint_config_without_the_objective_loads_as_diffusion(tmp_path, 
     loaded = base.load_policy(tmp_path / "ckpt")
     assert loaded.config.objective == "diffusion" and loaded.config == policy.config
     obs = make_obs(2, policy.config, generator)
-    assert torch.equal(loaded.predict_action(obs, generator=torch.Generator().manual_seed(0)),
-                       policy.predict_action(obs, generator=torch.Generator().manual_seed(0)))
+    assert torch.equal(
+        loaded.predict_action(obs, generator=torch.Generator().manual_seed(0)),
+        policy.predict_action(obs, generator=torch.Generator().manual_seed(0)),
+    )
 
 
 def test_flow_matching_is_a_run_override(tmp_path):
@@ -435,8 +462,12 @@ def test_flow_matching_is_a_run_override(tmp_path):
     policy key does (``isp train``, ``isp study``), and survive the run config's JSON round trip."""
     from isp.train.config import RunConfig, build_run_config
 
-    config = build_run_config("isp_so2", tmp_path / "d.hdf5", preset="cpu",
-                              overrides={"policy.objective": "flow_matching", "policy.flow_integrator": "midpoint"})
+    config = build_run_config(
+        "isp_so2",
+        tmp_path / "d.hdf5",
+        preset="cpu",
+        overrides={"policy.objective": "flow_matching", "policy.flow_integrator": "midpoint"},
+    )
     assert (config.policy_config.objective, config.policy_config.sampling_method) == ("flow_matching", "midpoint")
     assert config.policy_config.inference_steps == 8  # the cpu preset's steps
     assert RunConfig.from_dict(json.loads(config.to_json())).policy_config == config.policy_config

@@ -31,16 +31,20 @@ from isp.policies.frame_rotation import (
     rotation_file_name,
 )
 from isp.sim.agents import ActionRecorder
-from isp.sim.evaluate import run_episode
 from isp.sim.env import make_env
+from isp.sim.evaluate import run_episode
 
 
 def test_group_membership():
     """I60's elements and products are in I60; z:45 is in C8 and not in I60; a near miss is out."""
     I60, C8 = (symmetry_group(name).numpy() for name in ("I60", "C8"))
     assert max(distance_to_group(I60[i] @ I60[j], I60) for i in range(60) for j in (1, 13, 59)) < 1e-12
-    assert in_symmetry_group(parse_frame_rotation("z:45"), C8) and not in_symmetry_group(parse_frame_rotation("z:45"), I60)
-    assert in_symmetry_group(parse_frame_rotation("x:90,y:90"), I60) and not in_symmetry_group(parse_frame_rotation("x:90,y:90"), C8)
+    assert in_symmetry_group(parse_frame_rotation("z:45"), C8) and not in_symmetry_group(
+        parse_frame_rotation("z:45"), I60
+    )
+    assert in_symmetry_group(parse_frame_rotation("x:90,y:90"), I60) and not in_symmetry_group(
+        parse_frame_rotation("x:90,y:90"), C8
+    )
     near = parse_frame_rotation("z:45.01")  # 1e-4 rad from an element: its entries differ by about that
     assert 5e-5 < distance_to_group(near, C8) < 2e-4 and not in_symmetry_group(near, C8)
 
@@ -146,8 +150,10 @@ def test_isp_closed_loop_is_invariant_to_frame_rotations_in_its_group(name, insi
     plain = executed(None)
     in_group = np.abs(executed(inside) - plain).max()
     off_group = np.abs(executed(outside) - plain).max()
-    print(f"\n{name}: max |executed - unrotated| over {STEPS} steps: {in_group:.2e} for {inside} (in H), "
-          f"{off_group:.2e} for {outside} (outside H)")
+    print(
+        f"\n{name}: max |executed - unrotated| over {STEPS} steps: {in_group:.2e} for {inside} (in H), "
+        f"{off_group:.2e} for {outside} (outside H)"
+    )
     assert in_group < 1e-4
     assert off_group > 1e-3
 

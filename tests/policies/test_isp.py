@@ -5,15 +5,15 @@ import dataclasses
 import pytest
 import torch
 from torch.utils.flop_counter import FlopCounterMode
+from transfer_log import count_transfers
 
 import isp
 from isp.errors import ConfigError
-from isp.policies.base import policy_class
-from isp.policies.config import build_config
-from transfer_log import count_transfers
 from isp.geometry.actions import rotate_action, rotate_observation
 from isp.geometry.groups import cyclic_group_z, icosahedral_group, left_action_permutation
 from isp.geometry.rotations import matrix_to_quat, random_rotations, rotation_about_z
+from isp.policies.base import policy_class
+from isp.policies.config import build_config
 
 
 def make(name, **overrides):
@@ -57,9 +57,11 @@ def test_whole_denoiser_is_exactly_H_equivariant(name, group):
     assert in_group.max() <= 1e-8, in_group.max()
     outside = relative_errors(policy, random_rotations(4, generator), generator)
     about_z = relative_errors(policy, rotation_about_z(torch.tensor([0.3, 1.1, 2.0, 2.9])), generator)
-    print(f"\n{name} (tiny, float64): in-group max rel. error {in_group.max():.1e} over {len(H)} elements; "
-          f"random SO(3) rotations {outside.mean():.1e} (mean, min {outside.min():.1e}); "
-          f"random z rotations {about_z.mean():.1e} (mean, min {about_z.min():.1e})")
+    print(
+        f"\n{name} (tiny, float64): in-group max rel. error {in_group.max():.1e} over {len(H)} elements; "
+        f"random SO(3) rotations {outside.mean():.1e} (mean, min {outside.min():.1e}); "
+        f"random z rotations {about_z.mean():.1e} (mean, min {about_z.min():.1e})"
+    )
     assert outside.min() > 1e-2 and about_z.min() > 1e-2  # not symmetries outside H (measured min 4.7e-2)
 
 
@@ -251,8 +253,10 @@ def test_flow_sampler_is_exactly_H_equivariant(name, integrator, monkeypatch):
         return (moved - expected).flatten(1).norm(dim=1) / expected.flatten(1).norm(dim=1)
 
     error = errors()
-    print(f"\n{name} flow sampler ({integrator}, 3 steps, float64): in-group max rel. error {error[:-1].max():.1e} "
-          f"over {len(H)} elements; outside H {error[-1]:.1e}")
+    print(
+        f"\n{name} flow sampler ({integrator}, 3 steps, float64): in-group max rel. error {error[:-1].max():.1e} "
+        f"over {len(H)} elements; outside H {error[-1]:.1e}"
+    )
     assert error[:-1].max() <= 1e-8, error[:-1].max()
     assert error[-1] > 1e-3, error[-1]
     clipped = policy.sample(obs, noise=z)
@@ -304,8 +308,10 @@ def training_flops_per_sample(name: str, preset: str | None, batch_size: int = 2
     policy = isp.make_policy(name, preset).to("meta").train()
     generator = torch.Generator().manual_seed(13)
     obs = random_obs(policy.config, batch_size, generator, torch.float32)
-    batch = {"obs": {key: value.to("meta") for key, value in obs.items()},
-             "action": torch.randn(batch_size, policy.config.horizon, 10, device="meta")}
+    batch = {
+        "obs": {key: value.to("meta") for key, value in obs.items()},
+        "action": torch.randn(batch_size, policy.config.horizon, 10, device="meta"),
+    }
     with FlopCounterMode(display=False) as counter:
         policy.compute_loss(batch).backward()
     return counter.get_total_flops() / batch_size

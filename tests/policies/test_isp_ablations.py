@@ -106,8 +106,10 @@ def test_ablations_that_keep_equivariance_are_exactly_H_equivariant(ablation):
     assert_image_matters(policy, world_obs(policy.config, 1, generator, 44), generator)
     in_group = relative_errors(policy, H, generator)
     outside = relative_errors(policy, random_rotations(3, generator), generator)
-    print(f"\n{name} {ablation} (float64): in-group max rel. error {in_group.max():.1e} over {len(H)} elements; "
-          f"random SO(3) rotations {outside.mean():.1e} (mean)")
+    print(
+        f"\n{name} {ablation} (float64): in-group max rel. error {in_group.max():.1e} over {len(H)} elements; "
+        f"random SO(3) rotations {outside.mean():.1e} (mean)"
+    )
     assert in_group.max() <= 1e-8, in_group.max()
     assert outside.min() > 1e-4  # the check can fail: rotations outside H are not symmetries
 
@@ -153,7 +155,9 @@ def test_delta_variant_is_invariant_and_its_actions_rotate_with_the_world(name):
             moved_eps = policy.denoise(policy.normalize_obs(moved_obs), noisy, k)
         moved = policy.predict_action(moved_obs, generator=torch.Generator().manual_seed(6))
         errors = relative(moved_eps, eps), relative(moved, rotate_action(predicted, g, CENTER))
-        print(f"\n{name} delta, g = {g.flatten()[:3].tolist()}...: prediction {errors[0]:.1e}, world actions {errors[1]:.1e}")
+        print(
+            f"\n{name} delta, g = {g.flatten()[:3].tolist()}...: prediction {errors[0]:.1e}, world actions {errors[1]:.1e}"
+        )
         assert max(errors) < 1e-10
     # negative control: the absolute policy's prediction does change when the world rotates
     absolute = make(name).eval()

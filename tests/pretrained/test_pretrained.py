@@ -58,19 +58,42 @@ def test_seed_ranges():
 @pytest.mark.slow
 def test_export_writes_the_policy_and_a_card_read_from_the_run(tmp_path):
     from isp.sim.generate import generate
-    from isp.train.config import build_run_config
     from isp.train.checkpoint_eval import evaluate_checkpoint, write_results
+    from isp.train.config import build_run_config
     from isp.train.trainer import train
 
     data = tmp_path / "lift.hdf5"
     generate("lift", 2, data, workers=1, image_size=48, progress=False)
-    config = build_run_config("isp_so2", data, n_demos=2, preset="tiny", overrides={
-        "train.max_steps": "2", "train.epochs": "100", "train.batch_size": "4", "train.num_workers": "0",
-        "train.rollout_every": "0", "train.val_every": "0", "train.action_error_every": "0", "train.progress": "false",
-        "train.device": "cpu", "data.val_fraction": "0", "data.rotation_augmentation": "false"})
+    config = build_run_config(
+        "isp_so2",
+        data,
+        n_demos=2,
+        preset="tiny",
+        overrides={
+            "train.max_steps": "2",
+            "train.epochs": "100",
+            "train.batch_size": "4",
+            "train.num_workers": "0",
+            "train.rollout_every": "0",
+            "train.val_every": "0",
+            "train.action_error_every": "0",
+            "train.progress": "false",
+            "train.device": "cpu",
+            "data.val_fraction": "0",
+            "data.rotation_augmentation": "false",
+        },
+    )
     result = train(config, tmp_path / "run", echo=lambda message: None)
-    summary = evaluate_checkpoint(result.checkpoint, task="lift", episodes=2, seed=500, workers=1,
-                                  env_kwargs={"image_size": 48, "horizon": 5}, progress=False, echo=lambda m: None)
+    summary = evaluate_checkpoint(
+        result.checkpoint,
+        task="lift",
+        episodes=2,
+        seed=500,
+        workers=1,
+        env_kwargs={"image_size": 48, "horizon": 5},
+        progress=False,
+        echo=lambda m: None,
+    )
     write_results(tmp_path / "results.json", summary, result.checkpoint)
     out = export_pretrained(tmp_path / "run", tmp_path / "results.json", tmp_path / "pretrained" / "lift-isp_so2")
     card = json.loads((out / CARD).read_text())
@@ -80,7 +103,10 @@ def test_export_writes_the_policy_and_a_card_read_from_the_run(tmp_path):
     assert card["sha256"] == sha256(out / "model.safetensors") == sha256(result.checkpoint / "model.safetensors")
     assert "seeds 500-501" in (out / "README.md").read_text()
     loaded = load_policy(out)
-    assert all(torch.equal(a, b) for a, b in zip(loaded.state_dict().values(), load_policy(result.checkpoint).state_dict().values()))
+    assert all(
+        torch.equal(a, b)
+        for a, b in zip(loaded.state_dict().values(), load_policy(result.checkpoint).state_dict().values())
+    )
     # the run's own evaluation of its last checkpoint (train.rollout_every=0: there is none)
     with pytest.raises(ConfigError, match="no evaluation at step 2"):
         export_pretrained(tmp_path / "run", None, tmp_path / "y", checkpoint=result.checkpoint)

@@ -10,8 +10,8 @@ import sys
 
 import numpy as np
 import pytest
-
 from serve_helpers import make_frame
+
 from isp.cli import main
 from isp.client import PolicyClient
 
@@ -84,5 +84,18 @@ def test_unusable_device(checkpoint, device, capsys):
 def test_tls_flags_go_together(checkpoint, tmp_path, capsys):
     assert main(["serve", "--checkpoint", str(checkpoint), "--tls-cert", str(tmp_path / "cert.pem")]) == 2
     assert "--tls-cert and --tls-key go together" in capsys.readouterr().err
-    assert main(["serve", "--checkpoint", str(checkpoint), "--tls-cert", str(tmp_path / "c.pem"), "--tls-key", str(tmp_path / "k.pem")]) == 2
+    assert (
+        main(
+            [
+                "serve",
+                "--checkpoint",
+                str(checkpoint),
+                "--tls-cert",
+                str(tmp_path / "c.pem"),
+                "--tls-key",
+                str(tmp_path / "k.pem"),
+            ]
+        )
+        == 2
+    )
     assert "c.pem: TLS certificate or key file not found" in capsys.readouterr().err

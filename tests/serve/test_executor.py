@@ -6,8 +6,8 @@ import itertools
 
 import numpy as np
 import pytest
-
 from serve_helpers import make_frame
+
 from isp.serve.client import PolicyClient
 from isp.serve.executor import ChunkExecutor
 
@@ -122,6 +122,7 @@ def test_overrun_skips_missed_ticks():
         slow(action, now)
         if len(executed) == 5:
             clock.now += 0.35  # the robot call blocked for 3.5 ticks
+
     executor.on_action = on_action
     stats = executor.run(n_ticks=40)
     assert stats.overruns == 3
@@ -142,7 +143,9 @@ def test_against_real_server(server, policy):
     received = []
     with PolicyClient(server.url) as client:
         client.reset(seed=0)
-        with ChunkExecutor.from_client(client, lambda: next(ticks), lambda a, now: received.append((a, now)), rate_hz=20.0) as executor:
+        with ChunkExecutor.from_client(
+            client, lambda: next(ticks), lambda a, now: received.append((a, now)), rate_hz=20.0
+        ) as executor:
             # stops by itself: after 10 executed actions, or after 60 s on a very busy machine
             stats = executor.run(duration=60.0, should_stop=lambda: len(received) >= 10)
         assert client.latency.count >= stats.requests - 1

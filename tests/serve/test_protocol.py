@@ -49,7 +49,10 @@ def test_unpack_rejects_garbage_and_text():
 
 def test_decode_frame_needs_exact_keys():
     keys = ("image", "eef_pos")
-    good = {"image": protocol.encode_array(np.zeros((4, 4, 3), np.uint8)), "eef_pos": protocol.encode_array(np.zeros(3))}
+    good = {
+        "image": protocol.encode_array(np.zeros((4, 4, 3), np.uint8)),
+        "eef_pos": protocol.encode_array(np.zeros(3)),
+    }
     assert set(protocol.decode_frame(good, keys)) == set(keys)
     with pytest.raises(ProtocolError, match="missing \\['eef_pos'\\]"):
         protocol.decode_frame({"image": good["image"]}, keys)

@@ -13,16 +13,16 @@ import msgpack
 import numpy as np
 import pytest
 import torch
+from serve_helpers import make_frame
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
-from serve_helpers import make_frame
 from isp.errors import ConfigError
+from isp.policies.agent import SeededAgent
 from isp.serve import protocol
 from isp.serve.client import PolicyClient
 from isp.serve.protocol import ProtocolError, RemoteError, ServeConnectionError
 from isp.serve.server import PolicyServer, ServerThread, is_loopback
-from isp.policies.agent import SeededAgent
 
 
 @pytest.fixture
@@ -179,6 +179,7 @@ def test_image_size_change_needs_reset(server, rng):
 
 def test_malformed_messages(server, rng):
     with raw(server.url) as ws:
+
         def ask(payload):
             ws.send(payload)
             return msgpack.unpackb(ws.recv(timeout=10))
@@ -413,9 +414,26 @@ def tls_files(tmp_path_factory):
         pytest.skip("openssl is needed to make a test certificate")
     d = tmp_path_factory.mktemp("tls")
     subprocess.run(
-        ["openssl", "req", "-x509", "-newkey", "rsa:2048", "-nodes", "-days", "1", "-subj", "/CN=localhost",
-         "-addext", "subjectAltName=IP:127.0.0.1,DNS:localhost", "-keyout", str(d / "key.pem"), "-out", str(d / "cert.pem")],
-        check=True, capture_output=True,
+        [
+            "openssl",
+            "req",
+            "-x509",
+            "-newkey",
+            "rsa:2048",
+            "-nodes",
+            "-days",
+            "1",
+            "-subj",
+            "/CN=localhost",
+            "-addext",
+            "subjectAltName=IP:127.0.0.1,DNS:localhost",
+            "-keyout",
+            str(d / "key.pem"),
+            "-out",
+            str(d / "cert.pem"),
+        ],
+        check=True,
+        capture_output=True,
     )
     return d / "cert.pem", d / "key.pem"
 

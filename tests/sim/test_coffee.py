@@ -2,12 +2,12 @@
 
 import numpy as np
 import pytest
+from expert_run import assert_generated_demo_replays, run_expert_in_small_steps
 
 from isp.sim.env import make_env
 from isp.sim.experts.base import quat_wxyz_to_matrix, yaw_of
 from isp.sim.tasks import TASKS
 from isp.sim.tasks.coffee_d2 import HOLDER_FLOOR_HALF, HOLDER_FLOOR_Z, POD_HALF_HEIGHT
-from expert_run import assert_generated_demo_replays, run_expert_in_small_steps
 
 
 @pytest.fixture(scope="module")
@@ -59,7 +59,9 @@ def test_initial_state_distribution_is_mimicgens(env):
         assert 2 * np.pi / 3 - 1e-9 <= yaw <= 7 * np.pi / 6 + 1e-9, yaw
         assert machine[2] == pytest.approx(0.8 + 0.1105)  # standing on the table
         assert -0.2 <= pod[0] <= 0.05 and -0.3 <= pod[1] <= -0.17, pod
-        assert pod[2] == pytest.approx(0.8 + POD_HALF_HEIGHT) and _yaw(data.body_xquat[e.pod_body_id]) == pytest.approx(0.0)
+        assert pod[2] == pytest.approx(0.8 + POD_HALF_HEIGHT) and _yaw(data.body_xquat[e.pod_body_id]) == pytest.approx(
+            0.0
+        )
         assert e.hinge_angle == pytest.approx(2 * np.pi / 3)
         assert not env.is_success()
         machines.append([*machine[:2], yaw])

@@ -2,16 +2,16 @@
 
 import numpy as np
 import pytest
+from expert_run import assert_generated_demo_replays, run_expert_in_small_steps
 
 from isp.errors import ConfigError
-from isp.sim.tasks.cabinet import LongCabinetObject
 from isp.sim.env import make_env
 from isp.sim.experts.base import quat_wxyz_to_matrix, yaw_of
 from isp.sim.tasks import TASKS
+from isp.sim.tasks.cabinet import LongCabinetObject
 from isp.sim.tasks.coffee_d2 import HOLDER_FLOOR_HALF, HOLDER_FLOOR_Z, POD_HALF_HEIGHT
 from isp.sim.tasks.coffee_preparation_d1 import BASE_FRONT
 from isp.sim.tasks.mug_cleanup_d1 import MUG_HALF_HEIGHT
-from expert_run import assert_generated_demo_replays, run_expert_in_small_steps
 
 PLATE_TOP = -0.1055 + 0.005  # the base plate's top face, machine frame
 PLATE_FRONT = 0.1505 + BASE_FRONT
@@ -61,7 +61,12 @@ def _mug_on_plate(env, y: float = 0.19, tilt: float = 0.0) -> None:
 def _pod_in_holder(env, lift: float = 0.0) -> None:
     e = env.robosuite_env
     holder = np.array(e.sim.data.body_xpos[e.holder_body_id])
-    _put(env, e.coffee_pod.joints[0], holder + [0.0, 0.0, HOLDER_FLOOR_Z + HOLDER_FLOOR_HALF + POD_HALF_HEIGHT + lift], [1.0, 0, 0, 0])
+    _put(
+        env,
+        e.coffee_pod.joints[0],
+        holder + [0.0, 0.0, HOLDER_FLOOR_Z + HOLDER_FLOOR_HALF + POD_HALF_HEIGHT + lift],
+        [1.0, 0, 0, 0],
+    )
 
 
 def test_registered_as_tier_two_with_mimicgen_horizon():

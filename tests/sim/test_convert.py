@@ -40,7 +40,9 @@ def record_delta_demo(seed):
         if done:
             break
     env_args = env.env_args()
-    env_args["env_kwargs"]["controller_configs"]["body_parts"]["right"].update(input_type="delta", input_ref_frame="base")
+    env_args["env_kwargs"]["controller_configs"]["body_parts"]["right"].update(
+        input_type="delta", input_ref_frame="base"
+    )
     env.close()
     assert success
     return env_args, {k: np.asarray(v) for k, v in rows.items()}
@@ -152,8 +154,14 @@ def test_mimicgen_style_file_with_a_different_model(delta_file, tmp_path):
         "env_kwargs": {
             "robots": ["Panda"],
             "controller_configs": {
-                "type": "OSC_POSE", "input_max": 1, "input_min": -1, "output_max": OUTPUT_MAX.tolist(),
-                "output_min": (-OUTPUT_MAX).tolist(), "kp": 150, "control_delta": True, "uncouple_pos_ori": True,
+                "type": "OSC_POSE",
+                "input_max": 1,
+                "input_min": -1,
+                "output_max": OUTPUT_MAX.tolist(),
+                "output_min": (-OUTPUT_MAX).tolist(),
+                "kp": 150,
+                "control_delta": True,
+                "uncouple_pos_ori": True,
             },
         },
     }

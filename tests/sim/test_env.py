@@ -12,7 +12,12 @@ FIRST_TIER = ["lift", "stack_d1", "stack_three_d1", "square_d2", "nut_assembly_d
 def test_first_tier_tasks_registered():
     assert set(FIRST_TIER) <= set(TASKS)
     assert {t: TASKS[t].horizon for t in FIRST_TIER} == {
-        "lift": 400, "stack_d1": 400, "stack_three_d1": 400, "square_d2": 400, "nut_assembly_d0": 500, "pick_place_d0": 1000,
+        "lift": 400,
+        "stack_d1": 400,
+        "stack_three_d1": 400,
+        "square_d2": 400,
+        "nut_assembly_d0": 500,
+        "pick_place_d0": 1000,
     }
 
 

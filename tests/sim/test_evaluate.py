@@ -1,17 +1,24 @@
 import functools
 import json
 
-import pytest
-
 import imageio.v2 as imageio
 import numpy as np
+import pytest
 
 from isp.sim.agents import HoldAgent, ReplayAgent
 from isp.sim.evaluate import SCENE_SIZE, VIDEO_SCALE, evaluate
 
 
 def test_replaying_demos_open_loop_scores_100_percent(lift_file, tmp_path):
-    result = evaluate(functools.partial(ReplayAgent, lift_file), "lift", [0, 1], workers=1, n_videos=1, video_dir=tmp_path, progress=False)
+    result = evaluate(
+        functools.partial(ReplayAgent, lift_file),
+        "lift",
+        [0, 1],
+        workers=1,
+        n_videos=1,
+        video_dir=tmp_path,
+        progress=False,
+    )
     assert result.success_rate == 1.0
     assert [e.seed for e in result.episodes] == [0, 1] and all(e.max_reward == 1.0 for e in result.episodes)
     assert len(result.videos) == 1 and (tmp_path / "lift_seed0.mp4").stat().st_size > 1000
@@ -20,7 +27,7 @@ def test_replaying_demos_open_loop_scores_100_percent(lift_file, tmp_path):
     frames = imageio.mimread(tmp_path / "lift_seed0.mp4", memtest=False)
     assert len(frames) == result.episodes[0].steps + 1
     assert frames[0].shape == (max(VIDEO_SCALE * 84, SCENE_SIZE), VIDEO_SCALE * 84 + SCENE_SIZE, 3)
-    scene_first, scene_last = (f[:SCENE_SIZE, VIDEO_SCALE * 84:].astype(float) for f in (frames[0], frames[-1]))
+    scene_first, scene_last = (f[:SCENE_SIZE, VIDEO_SCALE * 84 :].astype(float) for f in (frames[0], frames[-1]))
     assert np.abs(scene_last - scene_first).mean() > 1.0  # the arm moved in the scene view
 
 
@@ -38,7 +45,7 @@ def test_a_scene_view_leaves_the_wrist_images_unchanged():
                 scene = env.scene_image()
                 assert scene.shape == (SCENE_SIZE, SCENE_SIZE, 3) and scene.dtype == np.uint8
                 # upright: the table (bright) fills the lower half, the background the top rows
-                assert scene[-SCENE_SIZE // 4:].mean() > scene[: SCENE_SIZE // 8].mean()
+                assert scene[-SCENE_SIZE // 4 :].mean() > scene[: SCENE_SIZE // 8].mean()
             else:
                 with pytest.raises(Exception, match="without a scene view"):
                     env.scene_image()

@@ -144,7 +144,9 @@ def test_cli_generate_in_parallel(tmp_path):
     from isp.cli import main
 
     path = tmp_path / "cli.hdf5"
-    assert main(["generate", "--task", "lift", "--demos", "2", "--out", str(path), "--workers", "2", "--no-progress"]) == 0
+    assert (
+        main(["generate", "--task", "lift", "--demos", "2", "--out", str(path), "--workers", "2", "--no-progress"]) == 0
+    )
     assert seeds_of(path) == [0, 1]
 
 

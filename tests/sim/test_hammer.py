@@ -1,11 +1,11 @@
 import numpy as np
 import pytest
+from drawer import assert_reset_to_restores_the_cabinet_pose, place_in_drawer
+from expert_run import run_expert_in_small_steps
 
 from isp.errors import ConfigError
 from isp.sim.env import make_env
 from isp.sim.tasks import TASKS
-from drawer import assert_reset_to_restores_the_cabinet_pose, place_in_drawer
-from expert_run import run_expert_in_small_steps
 
 
 @pytest.fixture(scope="module")

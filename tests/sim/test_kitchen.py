@@ -2,13 +2,13 @@
 
 import numpy as np
 import pytest
+from expert_run import assert_generated_demo_replays, run_expert_in_small_steps
 
 from isp.errors import ConfigError
 from isp.sim.env import CAMERA, make_env
 from isp.sim.experts.base import quat_wxyz_to_matrix, yaw_of
 from isp.sim.tasks import TASKS
 from isp.sim.tasks.kitchen_d1 import BURNER_HALF, BURNER_Z, POT_BOTTOM, POT_WALL_TOP
-from expert_run import assert_generated_demo_replays, run_expert_in_small_steps
 
 TABLE = np.array((-0.2, 0.0, 0.9))
 
@@ -59,7 +59,9 @@ def test_initial_state_distribution_is_mimicgens(env):
         env.reset(seed=seed)
         task = env.task_state()
         stove, button, serving = task["stove_pose"], task["button_pose"], task["serving_region_pose"]
-        assert 0.06 <= stove[0] - TABLE[0] <= 0.23 and 0.095 <= stove[1] <= 0.25 and stove[2] == 0.895 and stove[3] == 0.0
+        assert (
+            0.06 <= stove[0] - TABLE[0] <= 0.23 and 0.095 <= stove[1] <= 0.25 and stove[2] == 0.895 and stove[3] == 0.0
+        )
         assert -0.2 <= button[0] - TABLE[0] <= 0.06 and 0.05 <= button[1] <= 0.2 and button[2] == 0.895
         assert button[3] == pytest.approx(np.pi)
         assert serving[0] - TABLE[0] == pytest.approx(0.345) and -0.2 <= serving[1] <= -0.05 and serving[2] == 0.878
@@ -214,7 +216,12 @@ def test_expert_does_every_stage_in_small_steps(env, seed):
     info = run_expert_in_small_steps(env, seed, stages)
     assert info["success"] and seen == {"stove on", "pot grasped", "pot on stove", "bread grasped", "cooked"}
     pot = e.position("pot")
-    assert e.bread_in_pot() and not e.stove_on() and pot[2] + POT_BOTTOM < 0.91 and e.position("bread")[2] < pot[2] + POT_WALL_TOP
+    assert (
+        e.bread_in_pot()
+        and not e.stove_on()
+        and pot[2] + POT_BOTTOM < 0.91
+        and e.position("bread")[2] < pot[2] + POT_WALL_TOP
+    )
 
 
 @pytest.mark.slow

@@ -2,14 +2,14 @@
 
 import numpy as np
 import pytest
+from drawer import assert_reset_to_restores_the_cabinet_pose, place_in_drawer
+from expert_run import assert_generated_demo_replays, run_expert_in_small_steps
 
-from isp.sim.tasks.cabinet import CabinetObject
 from isp.sim.env import make_env
 from isp.sim.experts.base import quat_wxyz_to_matrix, yaw_of
 from isp.sim.tasks import TASKS
+from isp.sim.tasks.cabinet import CabinetObject
 from isp.sim.tasks.mug_cleanup_d1 import MUG_HALF_HEIGHT
-from drawer import assert_reset_to_restores_the_cabinet_pose, place_in_drawer
-from expert_run import assert_generated_demo_replays, run_expert_in_small_steps
 
 BOTTOM_TOP = -0.04 + 0.008  # the drawer's bottom plate's top face in the drawer frame
 
@@ -37,7 +37,12 @@ def _put_mug(env, drawer_q: float, local: tuple[float, float, float], tilt: floa
 
 def test_registered_as_tier_two_with_mimicgen_horizon():
     spec = TASKS["mug_cleanup_d1"]
-    assert (spec.env_name, spec.horizon, spec.tier, spec.module) == ("MugCleanup_D1", 500, 2, "isp.sim.tasks.mug_cleanup_d1")
+    assert (spec.env_name, spec.horizon, spec.tier, spec.module) == (
+        "MugCleanup_D1",
+        500,
+        2,
+        "isp.sim.tasks.mug_cleanup_d1",
+    )
 
 
 def test_initial_state_distribution_is_mimicgens(env):
@@ -53,7 +58,9 @@ def test_initial_state_distribution_is_mimicgens(env):
         assert e.drawer_qpos == 0.0 and not env.is_success()
         mugs.append([*mug[:2], _yaw(e.sim.data.body_xquat[e.mug_body_id])])
     poses = np.array(poses)
-    assert np.all((poses[:, 0] >= -0.15) & (poses[:, 0] <= 0.05)) and np.all((poses[:, 1] >= 0.25) & (poses[:, 1] <= 0.35))
+    assert np.all((poses[:, 0] >= -0.15) & (poses[:, 0] <= 0.05)) and np.all(
+        (poses[:, 1] >= 0.25) & (poses[:, 1] <= 0.35)
+    )
     np.testing.assert_allclose(poses[:, 2], 0.805)
     assert np.all(np.abs(poses[:, 3]) <= np.pi / 6 + 1e-9)
     assert np.ptp(poses[:, 3]) > 0.2 and np.ptp(np.array(mugs), axis=0).min() > 0.1  # actually random

@@ -34,7 +34,13 @@ def test_pusher_never_pushes_a_closed_gripper_or_at_probability_zero():
 
 
 @pytest.mark.parametrize(
-    "kwargs", [dict(probability=1.5), dict(min_offset_m=0.05, max_offset_m=0.01), dict(min_steps=0), dict(min_steps=9, max_steps=8)]
+    "kwargs",
+    [
+        dict(probability=1.5),
+        dict(min_offset_m=0.05, max_offset_m=0.01),
+        dict(min_steps=0),
+        dict(min_steps=9, max_steps=8),
+    ],
 )
 def test_bad_push_config_is_refused(kwargs):
     with pytest.raises(ISPError, match="push"):

@@ -67,7 +67,9 @@ def test_stack_stages(stack):
     assert STACK_STAGES[stage] == "over B" and distance == pytest.approx(0.015, abs=1e-6)
     _place(stack, joint, [b[0] + 0.03, b[1], b[2] + 0.1])
     assert STACK_STAGES[stack_stage(stack)[0]] == "lifted"
-    _place(stack, joint, [b[0], b[1], b[2] + stack.cubeA.size[2] + stack.cubeB.size[2] - 1e-4])  # resting on B, touching it
+    _place(
+        stack, joint, [b[0], b[1], b[2] + stack.cubeA.size[2] + stack.cubeB.size[2] - 1e-4]
+    )  # resting on B, touching it
     assert STACK_STAGES[stack_stage(stack)[0]] == "success"
 
 

@@ -76,7 +76,8 @@ def _bar_touches_ring(env) -> bool:
     ring = set(task.ring_geom_ids.tolist())
     data = task.sim.data
     return any(
-        {int(c.geom1), int(c.geom2)} & ring and task.needle_geom_id in (int(c.geom1), int(c.geom2)) for c in data.contact[: data.ncon]
+        {int(c.geom1), int(c.geom2)} & ring and task.needle_geom_id in (int(c.geom1), int(c.geom2))
+        for c in data.contact[: data.ncon]
     )
 
 

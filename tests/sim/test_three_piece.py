@@ -36,7 +36,10 @@ def _yaw(quat_wxyz):
 def test_registered_as_a_second_tier_task():
     spec = TASKS["three_piece_assembly_d0"]
     assert (spec.env_name, spec.horizon, spec.tier, spec.module) == (
-        "ThreePieceAssembly_D0", 500, 2, "isp.sim.tasks.three_piece_assembly_d0",
+        "ThreePieceAssembly_D0",
+        500,
+        2,
+        "isp.sim.tasks.three_piece_assembly_d0",
     )
 
 

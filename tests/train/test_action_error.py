@@ -47,8 +47,10 @@ class Replay(nn.Module):
         self.weight = nn.Parameter(torch.zeros(()))  # where action_error finds the device
         everything = dataset.__getitems__(list(range(len(dataset)))).batched
         start = slice(T - 1, T - 1 + k)  # the steps t .. t + k - 1 of the current observation t
-        self.chunks = {self._key(pos): (everything["action"][b, start].double(), everything["action_is_pad"][b, start])
-                       for b, pos in enumerate(everything["obs"]["eef_pos"][:, -1])}
+        self.chunks = {
+            self._key(pos): (everything["action"][b, start].double(), everything["action_is_pad"][b, start])
+            for b, pos in enumerate(everything["obs"]["eef_pos"][:, -1])
+        }
         assert len(self.chunks) == len(dataset), "the current positions identify the windows"
         assert any(pad.any() for _, pad in self.chunks.values()), "some windows must run past an episode's end"
         self.edit = edit
@@ -78,7 +80,9 @@ class Replay(nn.Module):
 def _offset_flip_and_turn(chunk: torch.Tensor) -> torch.Tensor:
     """+5 mm (3-4-5) in position, the gripper command flipped, turned 30 degrees about z."""
     p, r, g = split_action(chunk)
-    return join_action(p + torch.tensor([0.003, 0.004, 0.0], dtype=p.dtype), r @ rotation_about_z(math.radians(30.0)), -g)
+    return join_action(
+        p + torch.tensor([0.003, 0.004, 0.0], dtype=p.dtype), r @ rotation_about_z(math.radians(30.0)), -g
+    )
 
 
 def test_fixed_windows_spread_evenly():
@@ -90,7 +94,11 @@ def test_fixed_windows_spread_evenly():
 @pytest.mark.parametrize("split", ["val", "train"])
 def test_replaying_the_recorded_actions_has_no_error(datasets, split):
     train, val = datasets
-    unaugmented = val if split == "val" else SequenceDataset(train.store, train.episodes, train.config, train.normalizer, train=False)
+    unaugmented = (
+        val
+        if split == "val"
+        else SequenceDataset(train.store, train.episodes, train.config, train.normalizer, train=False)
+    )
     policy = Replay(unaugmented).train()
     indices = fixed_windows(len(unaugmented), 16)
     error = action_error(policy, unaugmented, indices, batch_size=5)  # a smaller last batch: reset() before each
@@ -107,7 +115,11 @@ def test_known_offsets_give_known_errors(datasets):
     assert error.pos_err_mm == pytest.approx(5.0, abs=1e-9)
     assert error.rot_err_deg == pytest.approx(30.0, abs=1e-6)
     assert error.gripper_acc == 0.0
-    assert error.as_record("val") == {"val/pos_err_mm": error.pos_err_mm, "val/rot_err_deg": error.rot_err_deg, "val/gripper_acc": 0.0}
+    assert error.as_record("val") == {
+        "val/pos_err_mm": error.pos_err_mm,
+        "val/rot_err_deg": error.rot_err_deg,
+        "val/gripper_acc": 0.0,
+    }
 
 
 def test_refuses_augmented_windows_and_returns_none_without_windows(datasets):
@@ -125,9 +137,29 @@ def test_training_logs_plots_and_reports_the_action_error(tmp_path):
     data = make_dataset(tmp_path / "demos.hdf5", n_demos=5, length=(14, 16))
 
     def train(run_dir, every: int) -> int:
-        return main(["train", "--policy", "tiny_diffusion", "--preset", "tiny", "--dataset", str(data), "--device", "cpu",
-                     "--out", str(run_dir), "train.rollout_every=0", "train.epochs=3", "train.batch_size=8", "train.num_workers=0",
-                     "train.progress=false", "data.val_fraction=0.2", "train.action_error_windows=8", f"train.action_error_every={every}"])
+        return main(
+            [
+                "train",
+                "--policy",
+                "tiny_diffusion",
+                "--preset",
+                "tiny",
+                "--dataset",
+                str(data),
+                "--device",
+                "cpu",
+                "--out",
+                str(run_dir),
+                "train.rollout_every=0",
+                "train.epochs=3",
+                "train.batch_size=8",
+                "train.num_workers=0",
+                "train.progress=false",
+                "data.val_fraction=0.2",
+                "train.action_error_windows=8",
+                f"train.action_error_every={every}",
+            ]
+        )
 
     run_dir = tmp_path / "run"
     assert train(run_dir, every=2) == 0
@@ -140,7 +172,9 @@ def test_training_logs_plots_and_reports_the_action_error(tmp_path):
         assert all(math.isfinite(v) for v in values)
         assert record["windows"]["train_windows"] == 8 and 1 <= record["windows"]["val"] <= 8
     final = {key: value for key, value in errors[-1].items() if key.startswith(prefixes)}
-    assert final == pytest.approx(recomputed_action_error(run_dir), rel=1e-7)  # the final weights (the epoch before: 1e-6 off)
+    assert final == pytest.approx(
+        recomputed_action_error(run_dir), rel=1e-7
+    )  # the final weights (the epoch before: 1e-6 off)
     assert (run_dir / "plots/action_error.png").stat().st_size > 0
     report = (run_dir / "report.md").read_text()
     assert "## Open-loop action error" in report and "![action error](plots/action_error.png)" in report

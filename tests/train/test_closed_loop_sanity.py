@@ -30,8 +30,8 @@ from isp.policies.base import load_policy
 from isp.sim.evaluate import evaluate
 from isp.sim.generate import demo_seeds, generate
 from isp.sim.tasks import task_spec
-from isp.train.config import build_run_config
 from isp.train.checkpoint_eval import LoadedAgentFactory, checkpoint_camera
+from isp.train.config import build_run_config
 from isp.train.trainer import train
 
 N_DEMOS = 5
@@ -72,8 +72,13 @@ def lift_demos(tmp_path_factory):
 @pytest.mark.parametrize("case", sorted(CASES))
 def test_policy_fit_to_five_demos_replays_them(case, lift_demos, tmp_path):
     policy_name, preset, steps = CASES[case]
-    config = build_run_config(policy_name, lift_demos, n_demos=N_DEMOS, preset=preset,
-                              overrides={**OVERRIDES, "train.max_steps": str(steps), "train.epochs": "100000"})
+    config = build_run_config(
+        policy_name,
+        lift_demos,
+        n_demos=N_DEMOS,
+        preset=preset,
+        overrides={**OVERRIDES, "train.max_steps": str(steps), "train.epochs": "100000"},
+    )
     result = train(config, tmp_path / "run", echo=lambda message: None)
     records = [json.loads(line) for line in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
     error = [r for r in records if r["kind"] == "action_error"][-1]
@@ -81,13 +86,20 @@ def test_policy_fit_to_five_demos_replays_them(case, lift_demos, tmp_path):
     assert len(seeds) == N_DEMOS
     policy = load_policy(result.checkpoint, map_location="cpu")
     factory = LoadedAgentFactory(policy, "cpu", checkpoint_camera(result.checkpoint))
-    replay = evaluate(factory, "lift", seeds, env_kwargs={"image_size": IMAGE_SIZE, "horizon": task_spec("lift").horizon},
-                      progress=False)
+    replay = evaluate(
+        factory,
+        "lift",
+        seeds,
+        env_kwargs={"image_size": IMAGE_SIZE, "horizon": task_spec("lift").horizon},
+        progress=False,
+    )
     assert [e.seed for e in replay.episodes] == seeds
-    report = (f"{case}: {steps} steps, open loop on its demos {error['train_windows/pos_err_mm']:.1f} mm, "
-              f"{error['train_windows/rot_err_deg']:.1f} deg, gripper {error['train_windows/gripper_acc']:.2f}; "
-              f"closed loop from the demos' seeds {seeds}: "
-              + ", ".join(f"{'success' if e.success else 'failure'} in {e.steps} steps" for e in replay.episodes))
+    report = (
+        f"{case}: {steps} steps, open loop on its demos {error['train_windows/pos_err_mm']:.1f} mm, "
+        f"{error['train_windows/rot_err_deg']:.1f} deg, gripper {error['train_windows/gripper_acc']:.2f}; "
+        f"closed loop from the demos' seeds {seeds}: "
+        + ", ".join(f"{'success' if e.success else 'failure'} in {e.steps} steps" for e in replay.episodes)
+    )
     print("\n" + report)
     assert error["train_windows/pos_err_mm"] < 25.0, report
     assert error["train_windows/rot_err_deg"] < 5.0, report

@@ -27,8 +27,9 @@ def checkpoint(tmp_path_factory) -> Path:
     policies only: spawned simulator workers load it without the tests' imports)."""
     torch.manual_seed(0)
     policy = isp.make_policy("isp_so2", "tiny", num_inference_steps=2)
-    return policy.save_pretrained(tmp_path_factory.mktemp("ckpt") / "policy",
-                                  metadata={"task": "lift", "eval_env": {"horizon": HORIZON}})
+    return policy.save_pretrained(
+        tmp_path_factory.mktemp("ckpt") / "policy", metadata={"task": "lift", "eval_env": {"horizon": HORIZON}}
+    )
 
 
 def _video(out: Path) -> np.ndarray:
@@ -44,26 +45,38 @@ def test_an_unreadable_best_checkpoint_is_named_and_passed_over(checkpoint, tmp_
     messages: list[str] = []
     assert resolve_checkpoint(tmp_path / "run", say=messages.append) == root / "latest"
     [message] = messages
-    assert message.startswith(f"[eval] warning: skipped the unreadable best checkpoint {broken} ({broken / 'config.json'}: corrupted JSON")
+    assert message.startswith(
+        f"[eval] warning: skipped the unreadable best checkpoint {broken} ({broken / 'config.json'}: corrupted JSON"
+    )
     assert message.endswith("; evaluating latest instead")
 
     readable = shutil.copytree(checkpoint, root / "best-epoch2-success0.2500")
     nameless = shutil.copytree(checkpoint, root / "best-of-the-run")
     messages.clear()
     assert resolve_checkpoint(tmp_path / "run", say=messages.append) == readable
-    assert [m.split(" (")[0] for m in messages] == [f"[eval] warning: skipped the unreadable best checkpoint {p}" for p in (broken, nameless)]
-    assert "its name is not best-epochN-successX" in messages[1] and all(m.endswith(f"evaluating {readable.name} instead") for m in messages)
+    assert [m.split(" (")[0] for m in messages] == [
+        f"[eval] warning: skipped the unreadable best checkpoint {p}" for p in (broken, nameless)
+    ]
+    assert "its name is not best-epochN-successX" in messages[1] and all(
+        m.endswith(f"evaluating {readable.name} instead") for m in messages
+    )
 
     for path in (root / "latest", readable, nameless):
         shutil.rmtree(path)
-    with pytest.raises(CheckpointError, match=r"no checkpoint yet; best-epoch4-success0.5000 is unreadable \(.*corrupted JSON"):
+    with pytest.raises(
+        CheckpointError, match=r"no checkpoint yet; best-epoch4-success0.5000 is unreadable \(.*corrupted JSON"
+    ):
         resolve_checkpoint(tmp_path / "run", say=messages.append)
 
     # the command line says so before it evaluates the fallback
     shutil.copytree(checkpoint, root / "latest")
-    assert main(["eval", "--checkpoint", str(tmp_path / "run"), "--episodes", "1", "--video", "0", "--no-progress"]) == 0
+    assert (
+        main(["eval", "--checkpoint", str(tmp_path / "run"), "--episodes", "1", "--video", "0", "--no-progress"]) == 0
+    )
     out = capsys.readouterr().out.splitlines()
-    assert out[0].startswith(f"[eval] warning: skipped the unreadable best checkpoint {broken} (") and out[0].endswith("evaluating latest instead")
+    assert out[0].startswith(f"[eval] warning: skipped the unreadable best checkpoint {broken} (") and out[0].endswith(
+        "evaluating latest instead"
+    )
     assert out[1].startswith(f"[eval] checkpoint {root / 'latest'} (isp_so2")
 
 
@@ -74,8 +87,20 @@ def test_frame_rotation_through_the_cli_in_one_and_two_workers(checkpoint, capsy
     results, videos = {}, {}
     runs = {"z:45 x1": ("z:45", 1, 2), "z:45 x2": ("z:45", 2, 2), "x:90,y:90 x1": ("x:90,y:90", 1, 1)}
     for label, (spec, workers, episodes) in runs.items():
-        argv = ["eval", "--checkpoint", str(checkpoint), "--frame-rotation", spec, "--episodes", str(episodes),
-                "--workers", str(workers), "--video", "1", "--no-progress"]
+        argv = [
+            "eval",
+            "--checkpoint",
+            str(checkpoint),
+            "--frame-rotation",
+            spec,
+            "--episodes",
+            str(episodes),
+            "--workers",
+            str(workers),
+            "--video",
+            "1",
+            "--no-progress",
+        ]
         if label != "z:45 x1":  # the first run takes the default directory, named by the rotation
             argv += ["--out", str(checkpoint.parent / label.replace(" ", "-"))]
         assert main(argv) == 0
@@ -86,14 +111,20 @@ def test_frame_rotation_through_the_cli_in_one_and_two_workers(checkpoint, capsy
         in_group = spec == "z:45"  # z:45 is in isp_so2's C8; the tilt is not
         relation = "in the policy's symmetry group" if in_group else "outside the policy's symmetry group"
         assert f"[eval] frame rotation {spec}: {relation}" in stdout
-        assert results[label]["frame_rotation"] == pytest.approx(parse_frame_rotation(spec).reshape(9).tolist(), abs=1e-12)
+        assert results[label]["frame_rotation"] == pytest.approx(
+            parse_frame_rotation(spec).reshape(9).tolist(), abs=1e-12
+        )
         assert results[label]["frame_rotation_in_symmetry_group"] is in_group
         assert results[label]["episodes"] == episodes and results[label]["horizon"] == HORIZON
-        assert results[label]["per_episode"] == [{"seed": 100_000 + i, "success": False, "steps": HORIZON} for i in range(episodes)]
+        assert results[label]["per_episode"] == [
+            {"seed": 100_000 + i, "success": False, "steps": HORIZON} for i in range(episodes)
+        ]
     first = checkpoint.parent / f"policy-eval-lift-seed100000-n2-frame-{rotation_file_name('z:45')}"
     assert json.loads((first / "results.json").read_text()) == results["z:45 x1"]
     one, two = results["z:45 x1"], results["z:45 x2"]
-    assert {k: v for k, v in one.items() if k != "eval/seconds"} == {k: v for k, v in two.items() if k != "eval/seconds"}
+    assert {k: v for k, v in one.items() if k != "eval/seconds"} == {
+        k: v for k, v in two.items() if k != "eval/seconds"
+    }
     assert videos["z:45 x1"].shape == videos["z:45 x2"].shape == (HORIZON + 1, 336, 672, 3)
     assert np.abs(videos["z:45 x1"] - videos["z:45 x2"]).mean() < 1.0
     assert np.abs(videos["z:45 x1"] - videos["x:90,y:90 x1"]).mean() > 5.0  # the comparison tells episodes apart

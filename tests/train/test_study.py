@@ -9,16 +9,37 @@ import pytest
 
 from isp.errors import ConfigError
 from isp.train.metrics import read_metrics
-from isp.train.study import (CELL_DONE, StudySpec, cell_overrides, cells, frame_rotation_path, remove_debris,
-                             run_study, select_cells)
+from isp.train.study import (
+    CELL_DONE,
+    StudySpec,
+    cell_overrides,
+    cells,
+    frame_rotation_path,
+    remove_debris,
+    run_study,
+    select_cells,
+)
 from isp.train.study_report import format_table, summarize
 
 # two methods x two demo counts, one seed; a few steps and one short evaluation episode per cell
 SPEC = StudySpec(
-    methods=("diffusion_policy:small", "isp_so2"), tasks=("lift",), demos=(2, 3), seeds=(0,), preset="tiny",
-    image_size=48, steps=3, eval_every=1, episodes=1, eval_horizon=8, workers=1,
-    overrides={"train.batch_size": "8", "train.num_workers": "0", "train.action_error_every": "1",
-               "data.rotation_augmentation": "false"},
+    methods=("diffusion_policy:small", "isp_so2"),
+    tasks=("lift",),
+    demos=(2, 3),
+    seeds=(0,),
+    preset="tiny",
+    image_size=48,
+    steps=3,
+    eval_every=1,
+    episodes=1,
+    eval_horizon=8,
+    workers=1,
+    overrides={
+        "train.batch_size": "8",
+        "train.num_workers": "0",
+        "train.action_error_every": "1",
+        "data.rotation_augmentation": "false",
+    },
 )
 
 
@@ -28,8 +49,12 @@ class Stop(Exception):
 
 def test_cells_are_named_and_ordered():
     grid = cells(SPEC)
-    assert [c.name for c in grid] == ["lift-2d-diffusion_policy-small-s0", "lift-2d-isp_so2-tiny-s0",
-                                      "lift-3d-diffusion_policy-small-s0", "lift-3d-isp_so2-tiny-s0"]
+    assert [c.name for c in grid] == [
+        "lift-2d-diffusion_policy-small-s0",
+        "lift-2d-isp_so2-tiny-s0",
+        "lift-3d-diffusion_policy-small-s0",
+        "lift-3d-isp_so2-tiny-s0",
+    ]
     with pytest.raises(ConfigError, match="at most one of steps and minutes"):
         StudySpec(methods=("isp_so2",), tasks=("lift",), demos=(2,), steps=10, minutes=1.0)
     with pytest.raises(ConfigError, match="policy.KEY"):
@@ -40,8 +65,11 @@ def test_only_selects_cells_by_pattern_in_grid_order():
     grid = cells(SPEC)
     assert select_cells(grid, ()) == grid
     picked = select_cells(grid, ("*-isp_so2-*", "lift-2d-*"))
-    assert [c.name for c in picked] == ["lift-2d-diffusion_policy-small-s0", "lift-2d-isp_so2-tiny-s0",
-                                        "lift-3d-isp_so2-tiny-s0"]
+    assert [c.name for c in picked] == [
+        "lift-2d-diffusion_policy-small-s0",
+        "lift-2d-isp_so2-tiny-s0",
+        "lift-3d-isp_so2-tiny-s0",
+    ]
     with pytest.raises(ConfigError, match="'lift-5d-\\*' matches none of the study's 4 cells"):
         select_cells(grid, ("lift-2d-*", "lift-5d-*"))
 
@@ -92,7 +120,11 @@ def test_a_cells_job_removes_what_a_killed_write_left(tmp_path):
     (run_dir / "checkpoints" / "latest" / "config.json").write_text("{}")
     remove_debris(run_dir)
     assert sorted(str(p.relative_to(run_dir)) for p in run_dir.rglob("*")) == [
-        "checkpoints", "checkpoints/latest", "checkpoints/latest/config.json", "metrics.jsonl"]
+        "checkpoints",
+        "checkpoints/latest",
+        "checkpoints/latest/config.json",
+        "metrics.jsonl",
+    ]
     remove_debris(tmp_path / "missing")  # a cell that has no directory yet
 
 
@@ -117,8 +149,10 @@ def test_study_runs_stops_and_continues(tmp_path):
     messages.clear()
     results = run_study(SPEC, out, echo=messages.append)
     # the finished cells were skipped (their logs unchanged), the others trained
-    assert [m.split(":")[0] for m in messages[:-1]] == ["[study] cell 3/4 lift-3d-diffusion_policy-small-s0",
-                                                       "[study] cell 4/4 lift-3d-isp_so2-tiny-s0"]
+    assert [m.split(":")[0] for m in messages[:-1]] == [
+        "[study] cell 3/4 lift-3d-diffusion_policy-small-s0",
+        "[study] cell 4/4 lift-3d-isp_so2-tiny-s0",
+    ]
     assert {name: read_metrics(out / "cells" / name) for name in first} == first
     assert [r["cell"] for r in results] == [c.name for c in cells(SPEC)]
     for record in results:
@@ -129,7 +163,8 @@ def test_study_runs_stops_and_continues(tmp_path):
         assert config["train"]["seed"] == 0 and config["data"]["n_demos"] == record["demos"]
         assert config["train"]["eval_seed"] == 100_000
     assert [json.loads(line)["cell"] for line in (out / "results.jsonl").read_text().splitlines()] == [
-        c.name for c in cells(SPEC)]
+        c.name for c in cells(SPEC)
+    ]
     table = (out / "results.md").read_text()
     assert "| diffusion_policy:small |" in table and "lift 3 demos" in table
     for plot in ("success_vs_demos.png", "success_vs_time.png", "learning_curves.png"):
@@ -147,8 +182,10 @@ def test_study_runs_stops_and_continues(tmp_path):
 def test_table_reports_mean_and_spread_over_seeds():
     results = [
         {"method": "a", "task": "lift", "demos": 10, "best_success": s, "wall_s": 60.0} for s in (0.5, 0.7, 0.9)
-    ] + [{"method": "b", "task": "lift", "demos": 10, "best_success": 0.2, "wall_s": 120.0},
-         {"method": "a", "task": "stack_d1", "demos": 10, "best_success": 0.0, "wall_s": 180.0}]
+    ] + [
+        {"method": "b", "task": "lift", "demos": 10, "best_success": 0.2, "wall_s": 120.0},
+        {"method": "a", "task": "stack_d1", "demos": 10, "best_success": 0.0, "wall_s": 180.0},
+    ]
     rows = {(r["method"], r["task"]): r for r in summarize(results)}
     assert rows["a", "lift"]["mean"] == pytest.approx(0.7) and rows["a", "lift"]["spread"] == pytest.approx(0.2)
     assert rows["b", "lift"]["seeds"] == 1 and rows["b", "lift"]["spread"] == 0.0
@@ -161,28 +198,58 @@ def test_table_reports_mean_and_spread_over_seeds():
 
 
 def test_table_columns_follow_the_study_task_order_then_demos():
-    results = [{"method": "a", "task": t, "demos": d, "best_success": 0.5, "wall_s": 60.0}
-               for t, d in (("stack_d1", 100), ("lift", 50), ("stack_d1", 50))]
+    results = [
+        {"method": "a", "task": t, "demos": d, "best_success": 0.5, "wall_s": 60.0}
+        for t, d in (("stack_d1", 100), ("lift", 50), ("stack_d1", 50))
+    ]
     assert "| method | stack_d1 50 demos | stack_d1 100 demos | lift 50 demos |" in format_table(summarize(results))
 
 
 def test_table_has_a_column_per_frame_rotation():
-    results = [{"method": "a", "task": "lift", "demos": 10, "best_success": s, "wall_s": 60.0,
-                "frame_rotation_success": {"z:45": r, "x:90,y:90": 0.1}} for s, r in ((0.5, 0.4), (0.9, 0.6), (0.7, None))]
-    results.append({"method": "a", "task": "lift", "demos": 20, "best_success": 0.3, "wall_s": 60.0,
-                    "frame_rotation_success": {"z:45": None, "x:90,y:90": None}})  # not evaluated rotated (yet)
+    results = [
+        {
+            "method": "a",
+            "task": "lift",
+            "demos": 10,
+            "best_success": s,
+            "wall_s": 60.0,
+            "frame_rotation_success": {"z:45": r, "x:90,y:90": 0.1},
+        }
+        for s, r in ((0.5, 0.4), (0.9, 0.6), (0.7, None))
+    ]
+    results.append(
+        {
+            "method": "a",
+            "task": "lift",
+            "demos": 20,
+            "best_success": 0.3,
+            "wall_s": 60.0,
+            "frame_rotation_success": {"z:45": None, "x:90,y:90": None},
+        }
+    )  # not evaluated rotated (yet)
     rows = summarize(results)
-    assert rows[0]["rotations"]["z:45"] == {"seeds": 2, "mean": pytest.approx(0.5), "spread": pytest.approx(0.1414, abs=1e-4)}
+    assert rows[0]["rotations"]["z:45"] == {
+        "seeds": 2,
+        "mean": pytest.approx(0.5),
+        "spread": pytest.approx(0.1414, abs=1e-4),
+    }
     table = format_table(rows)
-    assert ("| method | lift 10 demos | lift 10 demos, frame z:45 | lift 10 demos, frame x:90,y:90 | lift 20 demos | "
-            "mean over shared unrotated columns |") in table
+    assert (
+        "| method | lift 10 demos | lift 10 demos, frame z:45 | lift 10 demos, frame x:90,y:90 | lift 20 demos | "
+        "mean over shared unrotated columns |"
+    ) in table
     assert "| a | 70 ± 20 (3) | 50 ± 14 (2) | 10 ± 0 (3) | 30 ± 0 (1) | 50.0 | 1.0 min |" in table
 
 
 def test_frame_rotations_are_checked_when_the_spec_is_built():
     grid = {"methods": ("isp_so2",), "tasks": ("lift",), "demos": (2,), "steps": 1}
-    for bad, why in [("w:10", "unknown axis"), ("z45", "missing ':'"), ("i60:60", "0-59"), ("z:nan", "finite"),
-                     ("z:inf", "finite")]:
+    for bad, why in [
+        ("w:10", "unknown axis"),
+        ("z45", "missing ':'"),
+        ("i60:60", "0-59"),
+        ("z:nan", "finite"),
+        ("z:inf", "finite"),
+    ]:
         with pytest.raises(ConfigError, match=f"frame rotation '{bad}': .*{why}"):
             StudySpec(**grid, frame_rotations=("z:45", bad))
     with pytest.raises(ConfigError, match="'Z: 45' is given twice"):
@@ -194,7 +261,9 @@ def test_frame_rotations_are_checked_when_the_spec_is_built():
     spec = StudySpec.from_dict({**grid, "frame_rotations": ["z:45", "x:90,y:90"]})
     assert spec.frame_rotations == ("z:45", "x:90,y:90")
     assert spec.differences(StudySpec(**grid)) == []  # the rotations may change between sessions
-    names = [frame_rotation_path(Path("cell"), text).name for text in ("z:45", "Z: 45", "z:-45", "x:90,y:90", "quat:0,0,1,1")]
+    names = [
+        frame_rotation_path(Path("cell"), text).name for text in ("z:45", "Z: 45", "z:-45", "x:90,y:90", "quat:0,0,1,1")
+    ]
     assert names == ["z=45.json", "z=45.json", "z=-45.json", "x=90,y=90.json", "quat=0,0,1,1.json"]
 
 
@@ -213,15 +282,32 @@ def test_suggested_frame_rotations_are_in_the_groups_they_claim():
         return distance < 1e-12
 
     assert [(member(t, "isp_so2"), member(t, "isp_so3")) for t in SUGGESTED_FRAME_ROTATIONS] == [
-        (True, False), (False, False), (False, True)]
+        (True, False),
+        (False, False),
+        (False, True),
+    ]
 
 
 # one cell, evaluated in two rotated frames on the same two episodes as its training evaluations
 ROTATED_SPEC = StudySpec(
-    methods=("isp_so2",), tasks=("lift",), demos=(2,), seeds=(0,), preset="tiny", steps=2, eval_every=1, episodes=2,
-    eval_horizon=8, workers=1, frame_rotations=("z:45", "x:90,y:90"),
-    overrides={"train.batch_size": "8", "train.num_workers": "0", "train.action_error_every": "0",
-               "train.eval_videos": "0", "data.rotation_augmentation": "false"},
+    methods=("isp_so2",),
+    tasks=("lift",),
+    demos=(2,),
+    seeds=(0,),
+    preset="tiny",
+    steps=2,
+    eval_every=1,
+    episodes=2,
+    eval_horizon=8,
+    workers=1,
+    frame_rotations=("z:45", "x:90,y:90"),
+    overrides={
+        "train.batch_size": "8",
+        "train.num_workers": "0",
+        "train.action_error_every": "0",
+        "train.eval_videos": "0",
+        "data.rotation_augmentation": "false",
+    },
 )
 
 
@@ -245,7 +331,11 @@ def test_study_evaluates_the_best_checkpoint_in_rotated_frames_and_resumes_them(
     assert json.loads((checkpoint / "config.json").read_text())["metadata"]["step"] == record["best_step"]
     for text, success in successes.items():
         stored = json.loads(frame_rotation_path(run_dir, text).read_text())
-        assert (stored["frame_rotation_spec"], stored["eval/success_rate"], stored["checkpoint"]) == (text, success, str(checkpoint))
+        assert (stored["frame_rotation_spec"], stored["eval/success_rate"], stored["checkpoint"]) == (
+            text,
+            success,
+            str(checkpoint),
+        )
         assert success == sum(e["success"] for e in stored["per_episode"]) / len(stored["per_episode"])
         assert stored["frame_rotation_in_symmetry_group"] is (text == "z:45")  # in isp_so2's C8; the tilt is not
         assert [e["seed"] for e in stored["per_episode"]] == [100_000, 100_001]  # the training evaluations' episodes
@@ -288,8 +378,13 @@ def test_paper_protocol_covers_every_task_with_the_papers_settings(tmp_path):
     grid = cells(spec)
     assert len(grid) == 5 * len(TASKS) * 2 * 3 and grid[0].name == "lift-100d-isp_so3-paper-s0"
     first = grid[0]
-    config = build_run_config(first.policy, tmp_path / "lift.hdf5", n_demos=first.demos, preset=first.preset,
-                              overrides=cell_overrides(spec, first, None))
+    config = build_run_config(
+        first.policy,
+        tmp_path / "lift.hdf5",
+        n_demos=first.demos,
+        preset=first.preset,
+        overrides=cell_overrides(spec, first, None),
+    )
     tc = config.train
     assert (tc.lr, tc.batch_size, tc.lr_scheduler, tc.lr_warmup_steps) == (1e-4, 64, "cosine", 500)
     assert tc.epochs is None and tc.max_steps is None and tc.rollout_every is None  # 60000 / n and 1000 / n
@@ -307,9 +402,21 @@ def test_paper_protocols_first_cell_starts_and_checkpoints_on_the_cpu(tmp_path):
 
     from isp.sim.tasks import TASKS
 
-    spec = _paper_spec(tasks=(next(iter(TASKS)),), demos=(2,), seeds=(0,), methods=("isp_so3",), workers=1,
-                       overrides={"train.batch_size": "2", "train.max_steps": "1", "train.rollout_every": "0",
-                                  "train.num_workers": "0", "train.val_every": "0", "train.action_error_every": "0"})
+    spec = _paper_spec(
+        tasks=(next(iter(TASKS)),),
+        demos=(2,),
+        seeds=(0,),
+        methods=("isp_so3",),
+        workers=1,
+        overrides={
+            "train.batch_size": "2",
+            "train.max_steps": "1",
+            "train.rollout_every": "0",
+            "train.num_workers": "0",
+            "train.val_every": "0",
+            "train.action_error_every": "0",
+        },
+    )
     start = time.perf_counter()
     run_study(spec, tmp_path / "paper", echo=lambda message: None)
     seconds = time.perf_counter() - start
@@ -317,7 +424,13 @@ def test_paper_protocols_first_cell_starts_and_checkpoints_on_the_cpu(tmp_path):
     state = json.loads((run_dir / "checkpoints" / "latest" / "training_state.json").read_text())["state"]
     print(f"\npaper protocol, first cell cut to one step: {seconds:.0f} s including 2 demos")
     assert state["step"] == 1 and state["finished"]
-    assert json.loads((run_dir / "config.json").read_text())["policy_config"]["encoder_channels"] == [16, 16, 32, 64, 128]
+    assert json.loads((run_dir / "config.json").read_text())["policy_config"]["encoder_channels"] == [
+        16,
+        16,
+        32,
+        64,
+        128,
+    ]
     assert seconds < 300
 
 
@@ -325,14 +438,26 @@ def test_learning_curves_average_seeds_by_evaluation_index_and_say_which_error(t
     from isp.train.study_report import _error_column, _mean_curve, _plot_learning_curves
 
     assert _mean_curve([[(100, 0.2), (200, 0.6)], [(100, 0.4), (200, 0.8), (300, 1.0)]]) == (
-        [100, 200], [pytest.approx(0.3), pytest.approx(0.7)])
+        [100, 200],
+        [pytest.approx(0.3), pytest.approx(0.7)],
+    )
     with_val = {"action_errors": [[10.0, 100, 20.0, 15.0], [20.0, 200, 18.0, 12.0]]}
     without_val = {"action_errors": [[10.0, 100, None, 15.0]]}
     assert _error_column([with_val])[0] == 2 and "held-out" in _error_column([with_val])[1]
     assert _error_column([with_val, without_val]) == (3, "open-loop position error, training windows (mm)")
     results = [
-        {"method": m, "task": "stack_d1", "demos": 100, "seed": s, "evals": [[60.0 * k, 500 * k, 0.1 * k] for k in (1, 2)],
-         **with_val} for m in ("isp_so2:cpu", "diffusion_policy:cpu") for s in (0, 1)
-    ] + [{"method": "isp_so2:cpu", "task": "lift", "demos": 50, "seed": 0, "evals": [[30.0, 100, 0.5]]}]  # a record of before
+        {
+            "method": m,
+            "task": "stack_d1",
+            "demos": 100,
+            "seed": s,
+            "evals": [[60.0 * k, 500 * k, 0.1 * k] for k in (1, 2)],
+            **with_val,
+        }
+        for m in ("isp_so2:cpu", "diffusion_policy:cpu")
+        for s in (0, 1)
+    ] + [
+        {"method": "isp_so2:cpu", "task": "lift", "demos": 50, "seed": 0, "evals": [[30.0, 100, 0.5]]}
+    ]  # a record of before
     _plot_learning_curves(results, tmp_path / "curves.png")
     assert (tmp_path / "curves.png").stat().st_size > 10_000

@@ -36,10 +36,24 @@ from isp.train.study_ray import Node, RayStudy, _host_port, cell_shape, check_re
 
 # 2 methods x 2 seeds, 10 steps at batch 16: 6 steps (one epoch, checkpointed) then 4; no rollouts
 SPEC = StudySpec(
-    methods=("diffusion_policy:small", "isp_so2"), tasks=("lift",), demos=(2,), seeds=(0, 1), preset="tiny",
-    image_size=48, steps=10, eval_every=0, episodes=1, workers=1,
-    overrides={"train.batch_size": "16", "train.num_workers": "0", "train.checkpoint_every": "1",
-               "train.action_error_every": "1", "train.action_error_windows": "2", "data.rotation_augmentation": "false"},
+    methods=("diffusion_policy:small", "isp_so2"),
+    tasks=("lift",),
+    demos=(2,),
+    seeds=(0, 1),
+    preset="tiny",
+    image_size=48,
+    steps=10,
+    eval_every=0,
+    episodes=1,
+    workers=1,
+    overrides={
+        "train.batch_size": "16",
+        "train.num_workers": "0",
+        "train.checkpoint_every": "1",
+        "train.action_error_every": "1",
+        "train.action_error_windows": "2",
+        "data.rotation_augmentation": "false",
+    },
 )
 #: the run-dependent numbers of a record: wall-clock times
 TIMED = ("wall_s",)
@@ -66,20 +80,37 @@ def test_addresses_parse_and_an_unreachable_one_is_one_line_before_any_cell(tmp_
     assert time.perf_counter() - start < 5
 
     out = tmp_path / "study"
-    argv = ["study", "--out", str(out), "--methods", "isp_so2", "--tasks", "lift", "--demos", "2", "--steps", "1",
-            "--ray", f"127.0.0.1:{port}"]
+    argv = [
+        "study",
+        "--out",
+        str(out),
+        "--methods",
+        "isp_so2",
+        "--tasks",
+        "lift",
+        "--demos",
+        "2",
+        "--steps",
+        "1",
+        "--ray",
+        f"127.0.0.1:{port}",
+    ]
     assert main(argv) == 2
     err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1 and err.startswith("isp study: error: --ray 127.0.0.1:") and "Traceback" not in err
+    assert (
+        len(err.splitlines()) == 1 and err.startswith("isp study: error: --ray 127.0.0.1:") and "Traceback" not in err
+    )
     assert not (out / "cells").exists() and not (out / "data").exists()
 
 
 def test_cli_refuses_ray_options_without_ray_and_an_override_taken_for_the_address(tmp_path, capsys):
     base = ["study", "--out", str(tmp_path / "s"), "--methods", "isp_so2", "--tasks", "lift", "--demos", "2"]
-    for extra, fragment in ((["--cell-gpus", "1"], "give --ray [ADDRESS] too"),
-                            (["--cell-retries", "5"], "give --ray [ADDRESS] too"),
-                            (["--ray", "train.lr=1e-3"], "put KEY=VALUE overrides before --ray"),
-                            (["--cell-cpus", "0"], "--cell-cpus must be at least 1")):
+    for extra, fragment in (
+        (["--cell-gpus", "1"], "give --ray [ADDRESS] too"),
+        (["--cell-retries", "5"], "give --ray [ADDRESS] too"),
+        (["--ray", "train.lr=1e-3"], "put KEY=VALUE overrides before --ray"),
+        (["--cell-cpus", "0"], "--cell-cpus must be at least 1"),
+    ):
         assert main([*base, *extra]) == 2
         err = capsys.readouterr().err.strip()
         assert len(err.splitlines()) == 1 and fragment in err, err
@@ -100,7 +131,9 @@ def test_a_cells_default_resources_fit_its_cluster():
 
 def test_storage_probe_says_what_a_node_cannot_do(tmp_path):
     token = "abc"
-    assert probe_storage(str(tmp_path), token, "n1") == "does not see the driver's files in it (No such file or directory)"
+    assert (
+        probe_storage(str(tmp_path), token, "n1") == "does not see the driver's files in it (No such file or directory)"
+    )
     (tmp_path / f".isp-probe-{token}").write_text("another study's token")
     assert probe_storage(str(tmp_path), token, "n1") == "sees another folder at that path"
     (tmp_path / f".isp-probe-{token}").write_text(token)
@@ -115,10 +148,18 @@ def test_one_driver_per_study_folder(tmp_path):
     locks belong to processes, so the holder is a child process)."""
     out = tmp_path / "study"
     out.mkdir()
-    holder = subprocess.Popen([sys.executable, "-c", (
-        "import sys, time; from pathlib import Path; from isp.train.study import study_lock\n"
-        f"with study_lock(Path({str(out)!r})):\n    print('locked', flush=True); time.sleep(60)")],
-        stdout=subprocess.PIPE, text=True)
+    holder = subprocess.Popen(
+        [
+            sys.executable,
+            "-c",
+            (
+                "import sys, time; from pathlib import Path; from isp.train.study import study_lock\n"
+                f"with study_lock(Path({str(out)!r})):\n    print('locked', flush=True); time.sleep(60)"
+            ),
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
     try:
         assert holder.stdout.readline().strip() == "locked"
         with pytest.raises(ConfigError, match=f"another isp study is running in this folder \\(pid {holder.pid} on "):
@@ -150,7 +191,7 @@ def _children(pid: int) -> set[int]:
 def _address(hex_address: str) -> ipaddress.IPv4Address | ipaddress.IPv6Address:
     host = bytes.fromhex(hex_address.split(":")[0])
     # /proc/net prints each 32-bit word of the address in host (little-endian) order
-    host = b"".join(host[i:i + 4][::-1] for i in range(0, len(host), 4))
+    host = b"".join(host[i : i + 4][::-1] for i in range(0, len(host), 4))
     return ipaddress.ip_address(host)
 
 
@@ -182,7 +223,11 @@ def _is_loopback(text: str) -> bool:
 
 def _off_loopback(found: list[tuple[str, str, str]]) -> list[tuple[str, str, str]]:
     """The sockets bound or connected off loopback (an unconnected socket's remote is all zeros)."""
-    return [s for s in found if not _is_loopback(s[1]) or not (_is_loopback(s[2]) or ipaddress.ip_address(s[2]).is_unspecified)]
+    return [
+        s
+        for s in found
+        if not _is_loopback(s[1]) or not (_is_loopback(s[2]) or ipaddress.ip_address(s[2]).is_unspecified)
+    ]
 
 
 def _cell_process(name: str) -> int | None:
@@ -263,7 +308,9 @@ def test_ray_study_survives_a_killed_cell_and_a_stopped_driver_with_the_sequenti
     from ray._private import ray_constants
     from ray.cluster_utils import Cluster
 
-    assert not ray_constants.ENABLE_RAY_CLUSTER, "Ray was imported before this module set RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"
+    assert not ray_constants.ENABLE_RAY_CLUSTER, (
+        "Ray was imported before this module set RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"
+    )
     t0 = time.perf_counter()
     run_study(SPEC, tmp_path / "seq", echo=lambda message: None, threads=1)
     sequential_s = time.perf_counter() - t0
@@ -279,7 +326,9 @@ def test_ray_study_survives_a_killed_cell_and_a_stopped_driver_with_the_sequenti
         cluster_s = time.perf_counter() - t0 - sequential_s
 
         # a cluster without the resources a cell asks for: one line, before any cell
-        with pytest.raises(ConfigError, match="no node of the Ray cluster at .* has the 2 CPUs and 0 GPUs a cell asks for"):
+        with pytest.raises(
+            ConfigError, match="no node of the Ray cluster at .* has the 2 CPUs and 0 GPUs a cell asks for"
+        ):
             RayStudy(SPEC, tmp_path / "big", address=cluster.address, cell_cpus=2, echo=lambda m: None).run()
         assert not (tmp_path / "big" / "cells").exists()
 
@@ -323,8 +372,14 @@ def test_ray_study_survives_a_killed_cell_and_a_stopped_driver_with_the_sequenti
         sockets = killer.sockets + _sockets(_children(os.getpid()))
 
         # a cell that fails by itself is reported, not retried, and the study ends with one line naming it
-        broken = StudySpec(**{**SPEC.to_dict(), "seeds": (0,), "methods": ("isp_so2",),
-                              "overrides": {**SPEC.overrides, "policy.no_such_key": "1"}})
+        broken = StudySpec(
+            **{
+                **SPEC.to_dict(),
+                "seeds": (0,),
+                "methods": ("isp_so2",),
+                "overrides": {**SPEC.overrides, "policy.no_such_key": "1"},
+            }
+        )
         (tmp_path / "broken" / "data").mkdir(parents=True)
         shutil.copy2(tmp_path / "seq" / "data" / "lift_48px.hdf5", tmp_path / "broken" / "data")
         told: list[str] = []
@@ -335,8 +390,10 @@ def test_ray_study_survives_a_killed_cell_and_a_stopped_driver_with_the_sequenti
         ray.shutdown()
         cluster.shutdown()
         shutil.rmtree(temp_dir, ignore_errors=True)
-    print(f"\nsequential {sequential_s:.0f} s; cluster start {cluster_s:.0f} s; Ray, killed cell and stopped driver "
-          f"included, {ray_s:.0f} s; {len(sockets)} sockets sampled, all on loopback")
+    print(
+        f"\nsequential {sequential_s:.0f} s; cluster start {cluster_s:.0f} s; Ray, killed cell and stopped driver "
+        f"included, {ray_s:.0f} s; {len(sockets)} sockets sampled, all on loopback"
+    )
 
     # Ray processes (head, worker node, workers) and the driver: nothing off loopback
     assert len(sockets) > 10 and not _off_loopback(sockets), _off_loopback(sockets)
@@ -349,7 +406,10 @@ def test_ray_study_survives_a_killed_cell_and_a_stopped_driver_with_the_sequenti
     # the second driver finds it done and does not run it
     finished_unreported = {c.name for c in cells(SPEC)} - set(second.jobs) - done_first
     assert len(done_first) >= 1
-    assert sorted(names + sorted(finished_unreported)) == sorted(c.name for c in cells(SPEC)), (names, finished_unreported)
+    assert sorted(names + sorted(finished_unreported)) == sorted(c.name for c in cells(SPEC)), (
+        names,
+        finished_unreported,
+    )
     assert f"4 cells: {4 - len(second.jobs)} done, {len(second.jobs)} to run" in second_messages[1]
     assert not set(second.jobs) & done_first  # a finished cell is not run again
     # the job that finished the killed cell resumed it from a checkpoint, or found its training done
@@ -363,7 +423,11 @@ def test_ray_study_survives_a_killed_cell_and_a_stopped_driver_with_the_sequenti
     sequential = [json.loads(line) for line in (tmp_path / "seq" / "results.jsonl").read_text().splitlines()]
     on_ray = [json.loads(line) for line in (out / "results.jsonl").read_text().splitlines()]
     assert [r["cell"] for r in on_ray] == [c.name for c in cells(SPEC)]
-    assert [_without_times(r) for r in on_ray] == [_without_times(r) for r in sequential] == [_without_times(r) for r in records]
+    assert (
+        [_without_times(r) for r in on_ray]
+        == [_without_times(r) for r in sequential]
+        == [_without_times(r) for r in records]
+    )
     assert all(r["steps"] == SPEC.steps and len(r["action_errors"]) == 2 for r in on_ray)
     ours, theirs = _checkpoint_files(out), _checkpoint_files(tmp_path / "seq")
     assert sorted(ours) == sorted(theirs) and len(ours) >= 4 * 4

@@ -17,11 +17,33 @@ def test_two_gloo_processes_end_with_identical_weights(tmp_path):
     data = make_dataset(tmp_path / "demos.hdf5", n_demos=5)
     run_dir = tmp_path / "run"
     cmd = [
-        sys.executable, "-m", "torch.distributed.run", "--standalone", "--nnodes", "1", "--nproc_per_node", "2",
-        str(HERE / "ddp_driver.py"), str(tmp_path),
-        "--policy", "tiny_diffusion", "--dataset", str(data), "--out", str(run_dir), "--device", "cpu",
-        "train.rollout_every=0", "train.epochs=2", "train.batch_size=8", "train.num_workers=0", "train.progress=false",
-        "train.lr=3e-3", "train.lr_warmup_steps=2", "data.val_fraction=0.2", "train.log_every=2",
+        sys.executable,
+        "-m",
+        "torch.distributed.run",
+        "--standalone",
+        "--nnodes",
+        "1",
+        "--nproc_per_node",
+        "2",
+        str(HERE / "ddp_driver.py"),
+        str(tmp_path),
+        "--policy",
+        "tiny_diffusion",
+        "--dataset",
+        str(data),
+        "--out",
+        str(run_dir),
+        "--device",
+        "cpu",
+        "train.rollout_every=0",
+        "train.epochs=2",
+        "train.batch_size=8",
+        "train.num_workers=0",
+        "train.progress=false",
+        "train.lr=3e-3",
+        "train.lr_warmup_steps=2",
+        "data.val_fraction=0.2",
+        "train.log_every=2",
     ]
     done = subprocess.run(cmd, env=cli_env(), capture_output=True, text=True, timeout=180, check=False)
     assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-3000:]

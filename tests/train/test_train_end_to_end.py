@@ -19,12 +19,33 @@ def test_train_checkpoint_load_predict_eval(tmp_path, capsys):
     # at evaluation go through the same pipeline, stored with the checkpoint
     data = write_robomimic_file(tmp_path / "lift.hdf5", n_demos=3, length=(12, 14), image_size=64, seed=1)
     run_dir = tmp_path / "run"
-    code = main([
-        "train", "--policy", "isp_so2", "--preset", "tiny", "--dataset", str(data), "--out", str(run_dir), "--device", "cpu",
-        "train.max_steps=2", "train.batch_size=4", "train.num_workers=0", "train.progress=false", "data.val_fraction=0.34",
-        "train.rollout_every=1", "train.n_eval_episodes=1", "train.eval_horizon=8", "train.eval_videos=1",
-        "policy.num_inference_steps=2", "data.camera_crop=56", "data.camera_resize=48",
-    ])
+    code = main(
+        [
+            "train",
+            "--policy",
+            "isp_so2",
+            "--preset",
+            "tiny",
+            "--dataset",
+            str(data),
+            "--out",
+            str(run_dir),
+            "--device",
+            "cpu",
+            "train.max_steps=2",
+            "train.batch_size=4",
+            "train.num_workers=0",
+            "train.progress=false",
+            "data.val_fraction=0.34",
+            "train.rollout_every=1",
+            "train.n_eval_episodes=1",
+            "train.eval_horizon=8",
+            "train.eval_videos=1",
+            "policy.num_inference_steps=2",
+            "data.camera_crop=56",
+            "data.camera_resize=48",
+        ]
+    )
     out = capsys.readouterr().out
     assert code == 0, out[-3000:]
     assert "evaluation on 'lift'" in out and "success rate" in out
@@ -40,7 +61,11 @@ def test_train_checkpoint_load_predict_eval(tmp_path, capsys):
     assert logged == pytest.approx(recomputed_action_error(run_dir), rel=1e-6)  # of the final weights (float32)
     assert (run_dir / evals[0]["videos"][0]).stat().st_size > 0
     report = (run_dir / "report.md").read_text()
-    assert "## Evaluations" in report and (run_dir / "plots/loss.png").is_file() and (run_dir / "plots/success.png").is_file()
+    assert (
+        "## Evaluations" in report
+        and (run_dir / "plots/loss.png").is_file()
+        and (run_dir / "plots/success.png").is_file()
+    )
     assert (run_dir / "plots/action_error.png").is_file()
     best = [p.name for p in (run_dir / "checkpoints").iterdir() if p.name.startswith("best-")]
     assert len(best) == 1

@@ -14,10 +14,20 @@ from trainhelpers import cli_command, cli_env, make_dataset, run_cli
 
 EPOCHS = 12
 ARGS = [
-    "train.rollout_every=0", f"train.epochs={EPOCHS}", "train.batch_size=8", "train.num_workers=0",
-    "data.val_fraction=0.2", "train.checkpoint_every=1", "train.progress=false", "train.lr=3e-3",
-    "train.lr_warmup_steps=5", "train.log_every=3", "data.rotation_augmentation=true", "data.color_jitter=true",
-    "train.action_error_every=1", "train.action_error_windows=8",
+    "train.rollout_every=0",
+    f"train.epochs={EPOCHS}",
+    "train.batch_size=8",
+    "train.num_workers=0",
+    "data.val_fraction=0.2",
+    "train.checkpoint_every=1",
+    "train.progress=false",
+    "train.lr=3e-3",
+    "train.lr_warmup_steps=5",
+    "train.log_every=3",
+    "data.rotation_augmentation=true",
+    "data.color_jitter=true",
+    "train.action_error_every=1",
+    "train.action_error_windows=8",
 ]
 
 
@@ -51,8 +61,13 @@ def test_kill_and_resume_matches_uninterrupted_run(tmp_path):
     assert done.returncode == 0, done.stderr[-2000:]
 
     killed = tmp_path / "killed"
-    proc = subprocess.Popen(cli_command(*common, "--out", str(killed)), env=cli_env(),
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        cli_command(*common, "--out", str(killed)),
+        env=cli_env(),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     deadline = time.time() + 120
     while _latest_epoch(killed) < 3 and proc.poll() is None and time.time() < deadline:
         time.sleep(0.02)

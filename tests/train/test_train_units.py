@@ -36,8 +36,14 @@ class _ClashingConfig(PolicyConfig):
 
 
 def test_overrides_are_routed_by_scope_and_plain_keys_must_be_unambiguous():
-    routed = split_overrides({"batch_size": "8", "policy.horizon": "4", "val_fraction": "0.1", "train.lr": "1"}, PolicyConfig)
-    assert routed == {"policy": {"horizon": "4"}, "data": {"val_fraction": "0.1"}, "train": {"batch_size": "8", "lr": "1"}}
+    routed = split_overrides(
+        {"batch_size": "8", "policy.horizon": "4", "val_fraction": "0.1", "train.lr": "1"}, PolicyConfig
+    )
+    assert routed == {
+        "policy": {"horizon": "4"},
+        "data": {"val_fraction": "0.1"},
+        "train": {"batch_size": "8", "lr": "1"},
+    }
     with pytest.raises(ConfigError, match="ambiguous: use one of policy.lr, train.lr"):
         split_overrides({"lr": "1"}, _ClashingConfig)
     assert split_overrides({"policy.lr": "1"}, _ClashingConfig)["policy"] == {"lr": "1"}
@@ -46,9 +52,18 @@ def test_overrides_are_routed_by_scope_and_plain_keys_must_be_unambiguous():
 
 
 def test_run_config_defaults_follow_the_paper_and_round_trip(tmp_path):
-    config = build_run_config("tiny_diffusion", tmp_path / "d.hdf5", n_demos=100, overrides={"policy.hidden": "16", "seed": "3"})
+    config = build_run_config(
+        "tiny_diffusion", tmp_path / "d.hdf5", n_demos=100, overrides={"policy.hidden": "16", "seed": "3"}
+    )
     t = config.train
-    assert (t.lr, t.betas, t.weight_decay, t.lr_scheduler, t.lr_warmup_steps, t.batch_size) == (1e-4, (0.95, 0.999), 1e-6, "cosine", 500, 64)
+    assert (t.lr, t.betas, t.weight_decay, t.lr_scheduler, t.lr_warmup_steps, t.batch_size) == (
+        1e-4,
+        (0.95, 0.999),
+        1e-6,
+        "cosine",
+        500,
+        64,
+    )
     assert (t.ema_power, t.ema_max_decay, t.n_eval_episodes) == (0.75, 0.9999, 50)
     assert resolve_epochs(t, 100) == 600 and resolve_epochs(t, 200) == 300
     assert resolve_rollout_every(t, 100) == 10 and resolve_rollout_every(TrainConfig(rollout_every=0), 100) == 0
@@ -62,9 +77,14 @@ def test_run_config_defaults_follow_the_paper_and_round_trip(tmp_path):
 
 
 def test_train_config_rejects_bad_values():
-    for kwargs, fragment in [({"batch_size": 0}, "batch_size"), ({"lr": -1.0}, "lr"), ({"device": "tpu"}, "device"),
-                             ({"epochs": 0}, "epochs"), ({"action_error_every": -1}, "action_error_every must be >= 0 or None"),
-                             ({"action_error_windows": 0}, "action_error_windows must be >= 1")]:
+    for kwargs, fragment in [
+        ({"batch_size": 0}, "batch_size"),
+        ({"lr": -1.0}, "lr"),
+        ({"device": "tpu"}, "device"),
+        ({"epochs": 0}, "epochs"),
+        ({"action_error_every": -1}, "action_error_every must be >= 0 or None"),
+        ({"action_error_windows": 0}, "action_error_windows must be >= 1"),
+    ]:
         with pytest.raises(ConfigError, match=fragment):
             TrainConfig(**kwargs)
 
@@ -99,7 +119,9 @@ def test_metrics_skip_a_torn_last_line_and_refuse_a_corrupt_one_before_it(tmp_pa
 
 
 def test_action_error_period_follows_the_rollouts_then_the_validation(tmp_path):
-    config = build_run_config("tiny_diffusion", tmp_path / "d.hdf5", overrides={"action_error_every": "none", "train.val_every": "3"})
+    config = build_run_config(
+        "tiny_diffusion", tmp_path / "d.hdf5", overrides={"action_error_every": "none", "train.val_every": "3"}
+    )
     t = config.train
     assert (t.action_error_every, t.action_error_windows) == (None, 64)
     assert resolve_action_error_every(t, rollout_every=5) == 5  # at every evaluation
@@ -146,7 +168,9 @@ def test_top_k_keeps_the_best_and_deletes_the_displaced(tmp_path):
         top.materialize(entry, dropped, source)
     assert [(e.epoch, e.success) for e in top.entries] == [(1, 0.6), (4, 0.6)]
     assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith("best-")) == [
-        "best-epoch00001-success0.600", "best-epoch00004-success0.600"]
+        "best-epoch00001-success0.600",
+        "best-epoch00004-success0.600",
+    ]
     assert (tmp_path / "best-epoch00001-success0.600" / "model.safetensors").read_bytes() == b"w"
     restored = TopK(tmp_path, 2, top.to_list())
     assert restored.entries == top.entries and restored.best.epoch == 1
@@ -162,8 +186,12 @@ def test_checkpoint_agent_factory_is_picklable_and_builds_a_working_agent(tmp_pa
     factory = pickle.loads(pickle.dumps(CheckpointAgentFactory(str(tmp_path / "ckpt"))))
     agent = factory()
     agent.reset()
-    frame = {"image": np.zeros((24, 24, 3), np.uint8), "eef_pos": np.array([0.0, 0.0, 0.9]),
-             "eef_quat": np.array([1.0, 0.0, 0.0, 0.0]), "gripper_qpos": np.array([0.04, -0.04])}
+    frame = {
+        "image": np.zeros((24, 24, 3), np.uint8),
+        "eef_pos": np.array([0.0, 0.0, 0.9]),
+        "eef_quat": np.array([1.0, 0.0, 0.0, 0.0]),
+        "gripper_qpos": np.array([0.04, -0.04]),
+    }
     assert agent.act(frame).shape == (4, 10)
     with pytest.raises(CheckpointError, match="expected 'isp_so2'"):
         CheckpointAgentFactory(str(tmp_path / "ckpt"), expected_policy="isp_so2")()
@@ -177,9 +205,14 @@ def test_evaluation_agents_sample_with_the_episode_seed(tmp_path):
 
     policy = make_policy("tiny_diffusion")
     policy.save_pretrained(tmp_path / "ckpt")
-    frame = {"image": np.full((24, 24, 3), 90, np.uint8), "eef_pos": np.array([0.0, 0.0, 0.9]),
-             "eef_quat": np.array([1.0, 0.0, 0.0, 0.0]), "gripper_qpos": np.array([0.04, -0.04])}
+    frame = {
+        "image": np.full((24, 24, 3), 90, np.uint8),
+        "eef_pos": np.array([0.0, 0.0, 0.9]),
+        "eef_quat": np.array([1.0, 0.0, 0.0, 0.0]),
+        "gripper_qpos": np.array([0.04, -0.04]),
+    }
     for agent in (CheckpointAgentFactory(str(tmp_path / "ckpt"))(), LoadedAgentFactory(policy)()):
+
         def first_chunk(seed, global_seed):
             torch.manual_seed(global_seed)
             if hasattr(agent, "bind"):  # as isp.sim.evaluate.run_episode does
@@ -204,7 +237,9 @@ def test_the_optimiser_is_multi_tensor_adamw_with_the_per_parameter_arithmetic()
             optimizer = make_optimizer(net.parameters(), 1e-2, (0.95, 0.999), 1e-6)
             assert optimizer.defaults["foreach"] is True
         else:
-            optimizer = torch.optim.AdamW(net.parameters(), lr=1e-2, betas=(0.95, 0.999), weight_decay=1e-6, foreach=False)
+            optimizer = torch.optim.AdamW(
+                net.parameters(), lr=1e-2, betas=(0.95, 0.999), weight_decay=1e-6, foreach=False
+            )
         data = torch.randn(16, 6, generator=torch.Generator().manual_seed(1))
         for _ in range(5):
             optimizer.zero_grad()

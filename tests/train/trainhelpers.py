@@ -103,4 +103,6 @@ def cli_command(*args: str) -> list[str]:
 
 
 def run_cli(*args: str, timeout: float = 120) -> subprocess.CompletedProcess:
-    return subprocess.run(cli_command(*args), env=cli_env(), capture_output=True, text=True, timeout=timeout, check=False)
+    return subprocess.run(
+        cli_command(*args), env=cli_env(), capture_output=True, text=True, timeout=timeout, check=False
+    )

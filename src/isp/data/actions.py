@@ -22,10 +22,10 @@ import numpy as np
 from isp.geometry.actions import from_rotvec_action
 
 
-
 def delta_advice(path: str) -> str:
     """How the refusal of a delta-action file is phrased (the loader and ``isp data check``)."""
     return f"delta (relative) actions; convert them to absolute actions with `isp convert-delta {path} OUT.hdf5`"
+
 
 # robosuite defaults when the flag is absent: OSC and IK controllers take delta input.
 _POSE_CONTROLLER_MARKERS = ("OSC", "IK")
@@ -49,7 +49,10 @@ def rot6d_orthonormality_error(rot6d: np.ndarray) -> np.ndarray:
     """
     c0, c1 = rot6d[:, :3], rot6d[:, 3:6]
     return np.max(
-        np.stack([np.abs(np.linalg.norm(c0, axis=1) - 1), np.abs(np.linalg.norm(c1, axis=1) - 1), np.abs((c0 * c1).sum(1))], 1),
+        np.stack(
+            [np.abs(np.linalg.norm(c0, axis=1) - 1), np.abs(np.linalg.norm(c1, axis=1) - 1), np.abs((c0 * c1).sum(1))],
+            1,
+        ),
         axis=1,
     )
 

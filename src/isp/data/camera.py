@@ -62,12 +62,16 @@ class CameraPipeline:
         if len(shape) < 3 or shape[-1] != 3:
             raise ValueError(f"{what}: expected (..., H, W, 3) RGB frames, got shape {tuple(shape)}")
         if self.crop is not None and (shape[-3] < self.crop or shape[-2] < self.crop):
-            raise ValueError(f"{what}: frame of {shape[-3]}x{shape[-2]} is smaller than the camera crop {self.crop}x{self.crop}")
+            raise ValueError(
+                f"{what}: frame of {shape[-3]}x{shape[-2]} is smaller than the camera crop {self.crop}x{self.crop}"
+            )
 
     def __call__(self, frames: np.ndarray) -> np.ndarray:
         """(..., H, W, 3) uint8 -> (..., h, w, 3) uint8 (see the module docstring)."""
         if not isinstance(frames, np.ndarray) or frames.dtype != np.uint8:
-            raise ValueError(f"camera pipeline: expected a uint8 numpy array, got {getattr(frames, 'dtype', type(frames).__name__)}")
+            raise ValueError(
+                f"camera pipeline: expected a uint8 numpy array, got {getattr(frames, 'dtype', type(frames).__name__)}"
+            )
         self.check_input(frames.shape)
         if self.is_identity:
             return frames
@@ -93,7 +97,7 @@ class CameraPipeline:
         return {"crop": self.crop, "resize": self.resize, "interpolation": self.interpolation}
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> "CameraPipeline":
+    def from_dict(cls, data: dict[str, Any]) -> CameraPipeline:
         if not isinstance(data, dict):
             raise ConfigError(f"camera pipeline: expected a dict, got {type(data).__name__}")
         unknown = sorted(set(data) - {"crop", "resize", "interpolation"})
@@ -102,7 +106,7 @@ class CameraPipeline:
         return cls(**data)
 
     @classmethod
-    def from_metadata(cls, metadata: dict[str, Any] | None, where: str | None = None) -> "CameraPipeline":
+    def from_metadata(cls, metadata: dict[str, Any] | None, where: str | None = None) -> CameraPipeline:
         """The pipeline stored under ``metadata["camera"]`` of a checkpoint; identity when absent.
         A bad entry is a ConfigError prefixed by ``where`` (e.g. the checkpoint's config.json)."""
         camera = (metadata or {}).get("camera")

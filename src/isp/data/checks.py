@@ -39,9 +39,7 @@ def _action_kind(source: str | None, dim: int | None, controller: str) -> str:
             "absolute": "absolute 7-D [pos, rotvec, gripper]",
             "absolute_base": "absolute 7-D in the robot base frame (not supported)",
             "delta": "delta 7-D (needs `isp convert-delta`)",
-        }.get(
-            controller, "7-D, absolute or delta unknown (no controller config in env_args)"
-        )
+        }.get(controller, "7-D, absolute or delta unknown (no controller config in env_args)")
     return f"unrecognised ({source} with {dim} columns)"
 
 
@@ -121,8 +119,12 @@ def check(
 
         settings = lerobot or {}
         return lerobot_checks.check(
-            path, settings.get("lerobot_features"), settings.get("lerobot_rotation", ""), settings.get("lerobot_action_rotation", ""),
-            filter_key, read_images,
+            path,
+            settings.get("lerobot_features"),
+            settings.get("lerobot_rotation", ""),
+            settings.get("lerobot_action_rotation", ""),
+            filter_key,
+            read_images,
         )
     path = str(path)
     obs_keys = dict(DEFAULT_OBS_KEYS if obs_keys is None else obs_keys)

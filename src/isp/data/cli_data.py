@@ -28,12 +28,31 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     chk = sub.add_parser("check", help="validate everything the loader relies on")
     chk.add_argument("file")
     chk.add_argument("--filter-key", default=None, help="check only the demos of this robomimic mask")
-    chk.add_argument("--skip-images", action="store_true", help="check the image layout but do not decompress the images (faster)")
-    chk.add_argument("--absolute", action="store_true", help="treat 7-D actions of a file without controller config as absolute")
-    chk.add_argument("--obs-key", action="append", default=[], metavar="OURS=THEIRS", help="observation key mapping, e.g. image=agentview_image")
-    chk.add_argument("--feature", action="append", default=[], metavar="OURS=FEATURE",
-                     help="LeRobot feature mapping, e.g. eef_pos=observation.state[0:3] (image, eef_pos, eef_rot, gripper, action)")
-    chk.add_argument("--rotation", default="", help="LeRobot: orientation format of eef_rot (quat_xyzw, quat_wxyz, rotvec, rot6d, euler_xyz, ...)")
+    chk.add_argument(
+        "--skip-images", action="store_true", help="check the image layout but do not decompress the images (faster)"
+    )
+    chk.add_argument(
+        "--absolute", action="store_true", help="treat 7-D actions of a file without controller config as absolute"
+    )
+    chk.add_argument(
+        "--obs-key",
+        action="append",
+        default=[],
+        metavar="OURS=THEIRS",
+        help="observation key mapping, e.g. image=agentview_image",
+    )
+    chk.add_argument(
+        "--feature",
+        action="append",
+        default=[],
+        metavar="OURS=FEATURE",
+        help="LeRobot feature mapping, e.g. eef_pos=observation.state[0:3] (image, eef_pos, eef_rot, gripper, action)",
+    )
+    chk.add_argument(
+        "--rotation",
+        default="",
+        help="LeRobot: orientation format of eef_rot (quat_xyzw, quat_wxyz, rotvec, rot6d, euler_xyz, ...)",
+    )
     chk.add_argument("--action-rotation", default="", help="LeRobot: orientation format inside the action")
 
 
@@ -66,9 +85,18 @@ def run(args: argparse.Namespace) -> int:
         else:
             print(_format_lerobot_info(info) if "features" in info else _format_info(info))
         return 0
-    lerobot = {"lerobot_features": _features(args.feature), "lerobot_rotation": args.rotation, "lerobot_action_rotation": args.action_rotation}
+    lerobot = {
+        "lerobot_features": _features(args.feature),
+        "lerobot_rotation": args.rotation,
+        "lerobot_action_rotation": args.action_rotation,
+    }
     problems = check(
-        args.file, keys, args.filter_key, "absolute" if args.absolute else "auto", read_images=not args.skip_images, lerobot=lerobot
+        args.file,
+        keys,
+        args.filter_key,
+        "absolute" if args.absolute else "auto",
+        read_images=not args.skip_images,
+        lerobot=lerobot,
     )
     if problems:
         for line in problems:
@@ -119,5 +147,12 @@ def _format_lerobot_info(info: dict) -> str:
         lines.append(f"video:     {key}: {what} ({video['files']} file(s))")
     lines.append(f"splits:    {', '.join(f'{k} ({v})' for k, v in info['splits'].items()) or 'none'}")
     mapping = info["stored_mapping"]
-    lines.append("mapping:   " + (f"stored by isp export: {mapping}" if mapping else "none stored: give one to train (data.lerobot_features=...)"))
+    lines.append(
+        "mapping:   "
+        + (
+            f"stored by isp export: {mapping}"
+            if mapping
+            else "none stored: give one to train (data.lerobot_features=...)"
+        )
+    )
     return "\n".join(lines)

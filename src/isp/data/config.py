@@ -102,13 +102,19 @@ class DataConfig:
         missing = sorted(set(DEFAULT_OBS_KEYS) - set(self.obs_keys))
         unknown = sorted(set(self.obs_keys) - set(DEFAULT_OBS_KEYS))
         if missing or unknown:
-            raise ConfigError(f"DataConfig.obs_keys must map exactly {sorted(DEFAULT_OBS_KEYS)}; missing {missing}, unknown {unknown}")
+            raise ConfigError(
+                f"DataConfig.obs_keys must map exactly {sorted(DEFAULT_OBS_KEYS)}; missing {missing}, unknown {unknown}"
+            )
         if self.n_demos is not None and self.n_demos < 1:
             raise ConfigError(f"DataConfig.n_demos must be >= 1 or None, got {self.n_demos}")
         if self.n_obs_steps < 1 or self.horizon < self.n_obs_steps:
-            raise ConfigError(f"DataConfig needs 1 <= n_obs_steps <= horizon, got n_obs_steps={self.n_obs_steps}, horizon={self.horizon}")
+            raise ConfigError(
+                f"DataConfig needs 1 <= n_obs_steps <= horizon, got n_obs_steps={self.n_obs_steps}, horizon={self.horizon}"
+            )
         if not 1 <= self.n_action_steps <= self.horizon:
-            raise ConfigError(f"DataConfig needs 1 <= n_action_steps <= horizon, got {self.n_action_steps} (horizon {self.horizon})")
+            raise ConfigError(
+                f"DataConfig needs 1 <= n_action_steps <= horizon, got {self.n_action_steps} (horizon {self.horizon})"
+            )
         if self.pad_after is not None and self.pad_after < 0:
             raise ConfigError(f"DataConfig.pad_after must be >= 0 or None, got {self.pad_after}")
         if self.resolved_pad_after > self.horizon - self.n_obs_steps:
@@ -126,10 +132,12 @@ class DataConfig:
         if self.action_format not in ACTION_FORMATS:
             raise ConfigError(f"DataConfig.action_format must be one of {ACTION_FORMATS}, got {self.action_format!r}")
         if self.image_convention not in IMAGE_CONVENTIONS:
-            raise ConfigError(f"DataConfig.image_convention must be one of {IMAGE_CONVENTIONS}, got {self.image_convention!r}")
-        self.camera  # validates the camera pipeline's fields
+            raise ConfigError(
+                f"DataConfig.image_convention must be one of {IMAGE_CONVENTIONS}, got {self.image_convention!r}"
+            )
+        _ = self.camera  # validates the camera pipeline's fields
         if self.lerobot_features or self.lerobot_rotation or self.lerobot_action_rotation:
-            self.lerobot_mapping  # validates the LeRobot feature mapping
+            _ = self.lerobot_mapping  # validates the LeRobot feature mapping
         for name in ("jitter_brightness", "jitter_contrast", "jitter_saturation"):
             if not 0.0 <= getattr(self, name) < 1.0:
                 raise ConfigError(f"DataConfig.{name} must be in [0, 1), got {getattr(self, name)}")
@@ -139,7 +147,7 @@ class DataConfig:
         return CameraPipeline(crop=self.camera_crop, resize=self.camera_resize, interpolation=self.camera_interpolation)
 
     @property
-    def lerobot_mapping(self) -> "FeatureMapping":
+    def lerobot_mapping(self) -> FeatureMapping:
         from isp.data.lerobot.mapping import FeatureMapping
 
         return FeatureMapping.from_settings(self.lerobot_features, self.lerobot_rotation, self.lerobot_action_rotation)
@@ -152,5 +160,5 @@ class DataConfig:
     def pad_before(self) -> int:
         return self.n_obs_steps - 1
 
-    def replace(self, **changes) -> "DataConfig":
+    def replace(self, **changes) -> DataConfig:
         return dataclasses.replace(self, **changes)

@@ -41,7 +41,9 @@ class SequenceDataset(Dataset):
         train: apply the configured augmentations (off for validation).
     """
 
-    def __init__(self, store: EpisodeStore, episodes: np.ndarray, config: DataConfig, normalizer: PositionNormalizer, train: bool):
+    def __init__(
+        self, store: EpisodeStore, episodes: np.ndarray, config: DataConfig, normalizer: PositionNormalizer, train: bool
+    ):
         self.store = store
         self.config = config
         self.normalizer = normalizer
@@ -103,7 +105,7 @@ class SequenceDataset(Dataset):
     def __getitem__(self, index: int) -> dict:
         return self.__getitems__([index])[0]
 
-    def __getitems__(self, indices: list[int]) -> "SampleBatch":
+    def __getitems__(self, indices: list[int]) -> SampleBatch:
         """Samples ``indices`` (the DataLoader fetches a whole batch this way): one gather per array
         and one batched rotation for the batch."""
         frames, is_pad = self.windows(indices)
@@ -116,10 +118,17 @@ class SequenceDataset(Dataset):
             obs, action = self._augment(indices, obs, action)
         action_is_pad = torch.from_numpy(is_pad)
         return SampleBatch(
-            {"obs": obs, "action": action, "action_is_pad": action_is_pad, "obs_is_pad": action_is_pad[:, : self.T].contiguous()}
+            {
+                "obs": obs,
+                "action": action,
+                "action_is_pad": action_is_pad,
+                "obs_is_pad": action_is_pad[:, : self.T].contiguous(),
+            }
         )
 
-    def _augment(self, indices, obs: dict[str, torch.Tensor], action: torch.Tensor) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
+    def _augment(
+        self, indices, obs: dict[str, torch.Tensor], action: torch.Tensor
+    ) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
         """Randomness of sample i from (seed, epoch, i); the rotation is applied to the batch at once.
 
         Uniform columns per sample: ``rotation_max_tries`` candidate angles, then 3 jitter factors.
@@ -129,7 +138,9 @@ class SequenceDataset(Dataset):
         u = sample_uniforms(self.seed, self.epoch, np.asarray(indices), tries + 3)
         obs = dict(obs)
         if c.rotation_augmentation:
-            offsets = np.concatenate([obs["eef_pos"].numpy(), action[:, :, :3].numpy()], 1).astype(np.float64) - self._center
+            offsets = (
+                np.concatenate([obs["eef_pos"].numpy(), action[:, :, :3].numpy()], 1).astype(np.float64) - self._center
+            )
             angles = draw_z_angles(u[:, :tries], offsets, self.normalizer.scale)
             chosen = np.flatnonzero(~np.isnan(angles))
             self._count_rotations(len(chosen), len(angles) - len(chosen))
@@ -139,7 +150,9 @@ class SequenceDataset(Dataset):
             elif len(chosen):
                 which = torch.from_numpy(chosen)
                 part = {key: obs[key][which] for key in ("eef_pos", "eef_quat")}
-                part, rotated = rotate_sample(part, action[which], torch.from_numpy(angles[chosen]), self.normalizer.center)
+                part, rotated = rotate_sample(
+                    part, action[which], torch.from_numpy(angles[chosen]), self.normalizer.center
+                )
                 for key in part:
                     obs[key] = obs[key].index_copy(0, which, part[key])
                 action = action.index_copy(0, which, rotated)
@@ -237,7 +250,9 @@ def fit_normalizer(store: EpisodeStore, episodes: np.ndarray, center: tuple[floa
             values = np.asarray(store.arrays[key][start : start + length, cols], np.float64)
             scale = max(scale, float(np.abs(values - c).max()))
     if not scale > 0:
-        raise DatasetError(f"{store.source}: every position equals the workspace centre {tuple(center)}; cannot fit a scale")
+        raise DatasetError(
+            f"{store.source}: every position equals the workspace centre {tuple(center)}; cannot fit a scale"
+        )
     return PositionNormalizer(center=tuple(float(v) for v in c), scale=scale)
 
 

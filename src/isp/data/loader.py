@@ -13,7 +13,7 @@ iteration moves to the next epoch. A ``DistributedSampler`` passed in gets ``set
 from __future__ import annotations
 
 import random
-from typing import Iterator
+from collections.abc import Iterator
 
 import numpy as np
 import torch

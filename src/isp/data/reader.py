@@ -123,7 +123,9 @@ def select_demos(f: h5py.File, path: str, filter_key: str | None, n_demos: int |
         names = mask_names(f, path, filter_key)
         unknown = sorted(set(names) - set(existing), key=natural_key)
         if unknown:
-            raise DatasetError(f"{path}: mask/{filter_key} lists {len(unknown)} demo(s) not in 'data', e.g. {unknown[0]!r}")
+            raise DatasetError(
+                f"{path}: mask/{filter_key} lists {len(unknown)} demo(s) not in 'data', e.g. {unknown[0]!r}"
+            )
     if n_demos is not None:
         if n_demos > len(names):
             where = f"mask/{filter_key}" if filter_key else "data"
@@ -204,19 +206,27 @@ def scan_file(
     return layout
 
 
-def _scan_demo(problems: list[str], path: str, name: str, grp: h5py.Group, obs_keys: dict[str, str], layout: FileLayout) -> int | None:
+def _scan_demo(
+    problems: list[str], path: str, name: str, grp: h5py.Group, obs_keys: dict[str, str], layout: FileLayout
+) -> int | None:
     """Structure problems of one demo; returns its length when the action dataset is usable."""
     length = None
     key = layout.action_source
     ds = _dataset(grp, key)
     if ds is None:
-        problems.append(f"{path}: {name}/{key}: missing key" + (" (other demos have it)" if key == "actions_10d" else ""))
+        problems.append(
+            f"{path}: {name}/{key}: missing key" + (" (other demos have it)" if key == "actions_10d" else "")
+        )
     else:
         allowed = (10,) if key == "actions_10d" else (7, 10)
         if ds.dtype.kind != "f" or ds.ndim != 2 or ds.shape[1] not in allowed:
-            problems.append(f"{path}: {name}/{key}: expected a float array of shape (L, {' or '.join(map(str, allowed))}), got {ds.shape} {ds.dtype}")
+            problems.append(
+                f"{path}: {name}/{key}: expected a float array of shape (L, {' or '.join(map(str, allowed))}), got {ds.shape} {ds.dtype}"
+            )
         elif layout.action_dim is not None and ds.shape[1] != layout.action_dim:
-            problems.append(f"{path}: {name}/{key}: shape {ds.shape}, but earlier demos have {layout.action_dim}-D actions")
+            problems.append(
+                f"{path}: {name}/{key}: shape {ds.shape}, but earlier demos have {layout.action_dim}-D actions"
+            )
         else:
             layout.action_dim = int(ds.shape[1])
             length = int(ds.shape[0])
@@ -243,7 +253,9 @@ def _scan_demo(problems: list[str], path: str, name: str, grp: h5py.Group, obs_k
             if layout.image_hw is None:
                 layout.image_hw = hw
             elif hw != layout.image_hw:
-                problems.append(f"{where}: image size {hw}, but earlier demos have {layout.image_hw} (shape {ds.shape})")
+                problems.append(
+                    f"{where}: image size {hw}, but earlier demos have {layout.image_hw} (shape {ds.shape})"
+                )
         else:
             obs_len = _check_float(problems, where, ds, FLOAT_OBS[ours])
             if obs_len is None:
@@ -272,7 +284,9 @@ def read_demo(
         try:
             return ds[()]
         except (OSError, RuntimeError, ValueError) as exc:
-            problems.append(f"{path}: {where}: unreadable ({str(exc).splitlines()[0] if str(exc) else type(exc).__name__}; shape {ds.shape})")
+            problems.append(
+                f"{path}: {where}: unreadable ({str(exc).splitlines()[0] if str(exc) else type(exc).__name__}; shape {ds.shape})"
+            )
             return None
 
     def finite(where: str, value: np.ndarray) -> bool:

@@ -5,8 +5,8 @@ dataset stores beside its episodes (``env_args``, the LeRobot feature mapping)."
 from __future__ import annotations
 
 import contextlib
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Iterator
 
 import numpy as np
 
@@ -42,7 +42,9 @@ def open_source(config: DataConfig) -> Iterator[EpisodeSource]:
             return values
 
         convention = image_convention(config.image_convention, layout.env_args, path)
-        yield EpisodeSource(path, f"obs/{config.obs_keys['image']}", names, layout.lengths, layout.image_hw, convention, read)
+        yield EpisodeSource(
+            path, f"obs/{config.obs_keys['image']}", names, layout.lengths, layout.image_hw, convention, read
+        )
 
 
 def dataset_env_args(path: str | Path) -> dict | None:

@@ -15,9 +15,9 @@ from __future__ import annotations
 
 import hashlib
 import json
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
@@ -91,7 +91,11 @@ def cache_key(config: DataConfig) -> dict:
         "action_format": config.action_format,
         "image_convention": config.image_convention,
         "camera": config.camera.to_dict(),
-        "lerobot": [dict(sorted(config.lerobot_features.items())), config.lerobot_rotation, config.lerobot_action_rotation],
+        "lerobot": [
+            dict(sorted(config.lerobot_features.items())),
+            config.lerobot_rotation,
+            config.lerobot_action_rotation,
+        ],
     }
 
 

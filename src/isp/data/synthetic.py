@@ -23,7 +23,11 @@ ACTION_LAYOUTS = ("both", "7d", "10d")
 
 def controller_env_args(env_name: str = "Lift", delta: bool = False) -> dict:
     """robomimic ``env_args`` of a robosuite 1.5 Panda with an OSC pose controller (absolute or delta)."""
-    arm = {"type": "OSC_POSE", "input_type": "delta" if delta else "absolute", "input_ref_frame": "world" if not delta else "base"}
+    arm = {
+        "type": "OSC_POSE",
+        "input_type": "delta" if delta else "absolute",
+        "input_ref_frame": "world" if not delta else "base",
+    }
     return {
         "env_name": env_name,
         "type": 1,

@@ -10,9 +10,8 @@ from __future__ import annotations
 
 import math
 
-import torch
-
 import numpy as np
+import torch
 
 from isp.geometry.rotations import (
     matrix_to_quat,

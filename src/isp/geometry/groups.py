@@ -84,7 +84,9 @@ def symmetry_group(name: str, dtype: torch.dtype = torch.float64) -> torch.Tenso
 def orbit_set(H: torch.Tensor, offsets: torch.Tensor) -> torch.Tensor:
     """H (|H|, 3, 3), offsets (K, 3, 3) -> S (K |H|, 3, 3) with ``S[k |H| + i] = H[i] @ offsets[k]``."""
     if H.ndim != 3 or offsets.ndim != 3 or H.shape[1:] != (3, 3) or offsets.shape[1:] != (3, 3):
-        raise ValueError(f"orbit_set: expected H (n, 3, 3) and offsets (k, 3, 3), got {tuple(H.shape)} and {tuple(offsets.shape)}")
+        raise ValueError(
+            f"orbit_set: expected H (n, 3, 3) and offsets (k, 3, 3), got {tuple(H.shape)} and {tuple(offsets.shape)}"
+        )
     return (H[None] @ offsets[:, None]).reshape(-1, 3, 3)
 
 
@@ -101,7 +103,9 @@ def left_action_permutation(H: torch.Tensor, S: torch.Tensor) -> torch.Tensor:
         index = (moved @ flat.T).argmax(-1)
         worst = (moved - flat[index]).abs().max().item()
         if worst > _MATCH_TOLERANCE:
-            raise ValueError(f"set of {len(S)} rotations is not closed under the group of order {len(H)} (worst mismatch {worst:.2e})")
+            raise ValueError(
+                f"set of {len(S)} rotations is not closed under the group of order {len(H)} (worst mismatch {worst:.2e})"
+            )
         if not torch.equal(torch.sort(index).values, torch.arange(len(S))):
             raise ValueError("set of rotations has repeated elements (left multiplication is not a permutation)")
         rows.append(index)

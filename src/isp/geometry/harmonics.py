@@ -96,7 +96,7 @@ def matrix_to_euler_yxy(R: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, to
     return a, b, c
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _float64_tables(l: int) -> tuple[torch.Tensor, torch.Tensor]:
     """(M (2l+1 terms, 2l+1, 2l+1), J (2l+1, 2l+1)) in float64 on the CPU, from e3nn's generators."""
     previous = torch.get_default_dtype()
@@ -123,7 +123,7 @@ def _trig(t: torch.Tensor, l: int) -> torch.Tensor:
     return torch.cat([torch.ones_like(t)[..., None], torch.cos(mt), torch.sin(mt)], -1)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _tables(l: int, dtype: torch.dtype, device: torch.device) -> tuple[torch.Tensor, torch.Tensor]:
     M, J = _float64_tables(l)
     return M.to(dtype=dtype, device=device), J.to(dtype=dtype, device=device)

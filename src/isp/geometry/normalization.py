@@ -33,7 +33,7 @@ class PositionNormalizer:
         return {"center": list(self.center), "scale": float(self.scale)}
 
     @classmethod
-    def from_dict(cls, data: dict) -> "PositionNormalizer":
+    def from_dict(cls, data: dict) -> PositionNormalizer:
         return cls(center=tuple(float(v) for v in data["center"]), scale=float(data["scale"]))
 
 
@@ -55,7 +55,9 @@ def unnormalize_action(action: torch.Tensor, center: torch.Tensor, scale: torch.
     return torch.cat([unnormalize_positions(action[..., POSITION], center, scale), action[..., 3:]], -1)
 
 
-def normalize_observation(obs: dict[str, torch.Tensor], center: torch.Tensor, scale: torch.Tensor) -> dict[str, torch.Tensor]:
+def normalize_observation(
+    obs: dict[str, torch.Tensor], center: torch.Tensor, scale: torch.Tensor
+) -> dict[str, torch.Tensor]:
     """Shift and scale ``eef_pos``; every other key passes through."""
     out = dict(obs)
     out["eef_pos"] = normalize_positions(obs["eef_pos"], center, scale)

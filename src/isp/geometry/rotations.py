@@ -14,7 +14,8 @@ Every function takes a ``torch.Tensor`` or a ``numpy.ndarray`` and returns the s
 from __future__ import annotations
 
 import functools
-from typing import Callable, TypeVar
+from collections.abc import Callable
+from typing import TypeVar
 
 import numpy as np
 import torch
@@ -35,7 +36,7 @@ def _accepts_numpy(fn: Callable[..., torch.Tensor]) -> Callable[..., Array]:
 
 
 def _check_last_dims(x: torch.Tensor, shape: tuple[int, ...], what: str) -> None:
-    if tuple(x.shape[x.ndim - len(shape):]) != shape or x.ndim < len(shape):
+    if tuple(x.shape[x.ndim - len(shape) :]) != shape or x.ndim < len(shape):
         raise ValueError(f"{what}: expected shape (..., {', '.join(map(str, shape))}), got {tuple(x.shape)}")
 
 
@@ -46,9 +47,15 @@ def quat_to_matrix(quat: torch.Tensor) -> torch.Tensor:
     q = quat / torch.linalg.norm(quat, dim=-1, keepdim=True)
     x, y, z, w = q.unbind(-1)
     rows = [
-        1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w),
-        2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w),
-        2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y),
+        1 - 2 * (y * y + z * z),
+        2 * (x * y - z * w),
+        2 * (x * z + y * w),
+        2 * (x * y + z * w),
+        1 - 2 * (x * x + z * z),
+        2 * (y * z - x * w),
+        2 * (x * z - y * w),
+        2 * (y * z + x * w),
+        1 - 2 * (x * x + y * y),
     ]
     return torch.stack(rows, dim=-1).reshape(q.shape[:-1] + (3, 3))
 
@@ -67,10 +74,18 @@ def matrix_to_quat(matrix: torch.Tensor) -> torch.Tensor:
     sq = torch.stack([1 + m00 + m11 + m22, 1 + m00 - m11 - m22, 1 - m00 + m11 - m22, 1 - m00 - m11 + m22], -1)
     r = torch.sqrt(sq.clamp_min(0.0))
     # candidate quaternions (w, x, y, z), each scaled by 4 * (its pivot component)
-    c0 = torch.stack([sq[..., 0], m[..., 2, 1] - m[..., 1, 2], m[..., 0, 2] - m[..., 2, 0], m[..., 1, 0] - m[..., 0, 1]], -1)
-    c1 = torch.stack([m[..., 2, 1] - m[..., 1, 2], sq[..., 1], m[..., 1, 0] + m[..., 0, 1], m[..., 0, 2] + m[..., 2, 0]], -1)
-    c2 = torch.stack([m[..., 0, 2] - m[..., 2, 0], m[..., 1, 0] + m[..., 0, 1], sq[..., 2], m[..., 2, 1] + m[..., 1, 2]], -1)
-    c3 = torch.stack([m[..., 1, 0] - m[..., 0, 1], m[..., 0, 2] + m[..., 2, 0], m[..., 2, 1] + m[..., 1, 2], sq[..., 3]], -1)
+    c0 = torch.stack(
+        [sq[..., 0], m[..., 2, 1] - m[..., 1, 2], m[..., 0, 2] - m[..., 2, 0], m[..., 1, 0] - m[..., 0, 1]], -1
+    )
+    c1 = torch.stack(
+        [m[..., 2, 1] - m[..., 1, 2], sq[..., 1], m[..., 1, 0] + m[..., 0, 1], m[..., 0, 2] + m[..., 2, 0]], -1
+    )
+    c2 = torch.stack(
+        [m[..., 0, 2] - m[..., 2, 0], m[..., 1, 0] + m[..., 0, 1], sq[..., 2], m[..., 2, 1] + m[..., 1, 2]], -1
+    )
+    c3 = torch.stack(
+        [m[..., 1, 0] - m[..., 0, 1], m[..., 0, 2] + m[..., 2, 0], m[..., 2, 1] + m[..., 1, 2], sq[..., 3]], -1
+    )
     candidates = torch.stack([c0, c1, c2, c3], -2) / (2 * r.clamp_min(1e-12))[..., None]
     best = sq.argmax(-1)
     wxyz = torch.take_along_dim(candidates, best[..., None, None].expand(*best.shape, 1, 4), dim=-2).squeeze(-2)

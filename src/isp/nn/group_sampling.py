@@ -98,7 +98,9 @@ class IrrepsToSO3(nn.Module):
     """scalars, vectors -> (..., channels, so3_dim(lmax)): :class:`IrrepsEmbedding` then an SO(3) activation
     evaluated on ``grid`` (a union of H-orbits) and fitted at lmax."""
 
-    def __init__(self, n_scalars: int, n_vectors: int, channels: int, lmax: int, grid: torch.Tensor, activation: str = "relu"):
+    def __init__(
+        self, n_scalars: int, n_vectors: int, channels: int, lmax: int, grid: torch.Tensor, activation: str = "relu"
+    ):
         super().__init__()
         self.embed = IrrepsEmbedding(n_scalars, n_vectors, channels)
         self.act = SO3Activation(1, lmax, grid, activation)
@@ -124,7 +126,9 @@ class FrameDecoder(ExactConstants):
 
     def forward(self, u: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         if u.ndim < 2 or u.shape[-2] != len(self.S) or u.shape[-1] != self.in_features:
-            raise ValueError(f"FrameDecoder: expected input (..., {len(self.S)}, {self.in_features}), got {tuple(u.shape)}")
+            raise ValueError(
+                f"FrameDecoder: expected input (..., {len(self.S)}, {self.in_features}), got {tuple(u.shape)}"
+            )
         scalars = u[..., : self.n_scalars].mean(-2)
         local = u[..., self.n_scalars :].unflatten(-1, (self.n_vectors, 3))  # (..., |S|, n_v, 3)
         vectors = torch.einsum("sij,...svj->...vi", self.S, local) / len(self.S)

@@ -43,7 +43,7 @@ cached (keyed on the weights' version, dtype and device) under ``torch.no_grad()
 from __future__ import annotations
 
 import math
-from typing import Callable, Sequence
+from collections.abc import Callable, Sequence
 
 import torch
 import torch.nn.functional as F
@@ -110,8 +110,16 @@ class _C8Conv(nn.Module):
     and a reshape; ``expansion`` is a buffer built from :func:`steerable_basis` at construction.
     """
 
-    def __init__(self, weight_shape: tuple[int, ...], expansion: torch.Tensor, n_basis: int, padding: int,
-                 fan_in: int, n_bias: int | None, generator: torch.Generator | None) -> None:
+    def __init__(
+        self,
+        weight_shape: tuple[int, ...],
+        expansion: torch.Tensor,
+        n_basis: int,
+        padding: int,
+        fan_in: int,
+        n_bias: int | None,
+        generator: torch.Generator | None,
+    ) -> None:
         super().__init__()
         # float64 (cast at use), so a model converted to float64 has exact constants
         self.register_buffer("expansion", expansion.double(), persistent=False)
@@ -153,7 +161,7 @@ class _C8Conv(nn.Module):
             self._cache = (key, *self.expand())
         return self._cache[1], self._cache[2]
 
-    def train(self, mode: bool = True) -> "_C8Conv":
+    def train(self, mode: bool = True) -> _C8Conv:
         self._cache = None
         return super().train(mode)
 
@@ -168,12 +176,26 @@ class LiftingConv(_C8Conv):
     ``K[(o, i), c] = sum_b weight[o, c, b] basis[i, b]``.
     """
 
-    def __init__(self, in_channels: int, out_fields: int, kernel_size: int, padding: int = 0, bias: bool = True,
-                 generator: torch.Generator | None = None) -> None:
+    def __init__(
+        self,
+        in_channels: int,
+        out_fields: int,
+        kernel_size: int,
+        padding: int = 0,
+        bias: bool = True,
+        generator: torch.Generator | None = None,
+    ) -> None:
         basis = steerable_basis(kernel_size)  # (i, b, k, k)
         n_basis = basis.shape[1]
-        super().__init__((out_fields, in_channels, n_basis), basis.transpose(0, 1).flatten(1), n_basis, padding,
-                         in_channels, out_fields if bias else None, generator)
+        super().__init__(
+            (out_fields, in_channels, n_basis),
+            basis.transpose(0, 1).flatten(1),
+            n_basis,
+            padding,
+            in_channels,
+            out_fields if bias else None,
+            generator,
+        )
         self.kernel_size = kernel_size
         self._rescale_to_he()
 
@@ -190,16 +212,31 @@ class RegularConv(_C8Conv):
     ``K[(o, i), (c, j)] = sum_b weight[o, c, (j - i) mod 8, b] basis[i, b]``.
     """
 
-    def __init__(self, in_fields: int, out_fields: int, kernel_size: int, padding: int = 0, bias: bool = True,
-                 generator: torch.Generator | None = None, gain: float = 1.0) -> None:
+    def __init__(
+        self,
+        in_fields: int,
+        out_fields: int,
+        kernel_size: int,
+        padding: int = 0,
+        bias: bool = True,
+        generator: torch.Generator | None = None,
+        gain: float = 1.0,
+    ) -> None:
         basis = steerable_basis(kernel_size)  # (i, b, k, k)
         n_basis = basis.shape[1]
         group = torch.arange(GROUP_ORDER)
         # expansion[(d, b), (i, j, y)] = [d == (j - i) mod 8] basis[i, b, y]
-        hit = ((group[:, None, None] + group[None, :, None]) % GROUP_ORDER == group[None, None, :])  # (d, i, j)
+        hit = (group[:, None, None] + group[None, :, None]) % GROUP_ORDER == group[None, None, :]  # (d, i, j)
         expansion = torch.einsum("dij,iby->dbijy", hit.to(basis.dtype), basis.flatten(2))
-        super().__init__((out_fields, in_fields, GROUP_ORDER, n_basis), expansion.reshape(GROUP_ORDER * n_basis, -1),
-                         n_basis, padding, in_fields * GROUP_ORDER, out_fields if bias else None, generator)
+        super().__init__(
+            (out_fields, in_fields, GROUP_ORDER, n_basis),
+            expansion.reshape(GROUP_ORDER * n_basis, -1),
+            n_basis,
+            padding,
+            in_fields * GROUP_ORDER,
+            out_fields if bias else None,
+            generator,
+        )
         self.kernel_size = kernel_size
         self._rescale_to_he(gain)
 
@@ -216,12 +253,25 @@ class InvariantConv(_C8Conv):
     ``K[o, (c, j)] = sum_b weight[o, c, b] basis[j, b]``.
     """
 
-    def __init__(self, in_fields: int, out_channels: int, kernel_size: int, padding: int = 0,
-                 generator: torch.Generator | None = None) -> None:
+    def __init__(
+        self,
+        in_fields: int,
+        out_channels: int,
+        kernel_size: int,
+        padding: int = 0,
+        generator: torch.Generator | None = None,
+    ) -> None:
         basis = steerable_basis(kernel_size)  # (j, b, k, k)
         n_basis = basis.shape[1]
-        super().__init__((out_channels, in_fields, n_basis), basis.transpose(0, 1).flatten(1), n_basis, padding,
-                         in_fields * GROUP_ORDER, out_channels, generator)
+        super().__init__(
+            (out_channels, in_fields, n_basis),
+            basis.transpose(0, 1).flatten(1),
+            n_basis,
+            padding,
+            in_fields * GROUP_ORDER,
+            out_channels,
+            generator,
+        )
         self.kernel_size = kernel_size
         self._rescale_to_he(0.25)
 
@@ -265,20 +315,34 @@ class ResidualBlock(nn.Module):
     ``relu(n2(conv2(relu(n1(conv1(x))))) + skip(x))``. ``activation`` names the nonlinearity
     (:data:`ENCODER_ACTIVATIONS`)."""
 
-    def __init__(self, in_fields: int, out_fields: int, generator: torch.Generator | None = None,
-                 field_norm: bool = False, activation: str = "relu") -> None:
+    def __init__(
+        self,
+        in_fields: int,
+        out_fields: int,
+        generator: torch.Generator | None = None,
+        field_norm: bool = False,
+        activation: str = "relu",
+    ) -> None:
         super().__init__()
         self.act = encoder_activation(activation)
         bias = not field_norm
         self.conv1 = RegularConv(in_fields, out_fields, 3, padding=1, bias=bias, generator=generator)
         # the residual branch starts small (gain RESIDUAL_GAIN), so the 8 blocks keep the signal scale
         # about constant at initialisation (with field_norm, the second norm's weight carries the gain)
-        self.conv2 = RegularConv(out_fields, out_fields, 3, padding=1, bias=bias, generator=generator,
-                                 gain=1.0 if field_norm else RESIDUAL_GAIN)
+        self.conv2 = RegularConv(
+            out_fields,
+            out_fields,
+            3,
+            padding=1,
+            bias=bias,
+            generator=generator,
+            gain=1.0 if field_norm else RESIDUAL_GAIN,
+        )
         self.norm1 = FieldNorm(out_fields) if field_norm else nn.Identity()
         self.norm2 = FieldNorm(out_fields, RESIDUAL_GAIN) if field_norm else nn.Identity()
-        self.skip = None if in_fields == out_fields else RegularConv(in_fields, out_fields, 1, bias=False,
-                                                                    generator=generator)
+        self.skip = (
+            None if in_fields == out_fields else RegularConv(in_fields, out_fields, 1, bias=False, generator=generator)
+        )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         out = self.norm2(self.conv2(self.act(self.norm1(self.conv1(x)))))
@@ -311,9 +375,16 @@ class C8ImageEncoder(nn.Module):
             head (:data:`ENCODER_ACTIVATIONS`; the published encoder: relu).
     """
 
-    def __init__(self, channels: Sequence[int] = (16, 16, 32, 64, 128), out_channels: int = 1024,
-                 in_channels: int = 3, generator: torch.Generator | None = None, field_norm: bool = False,
-                 pools: int = 3, activation: str = "relu") -> None:
+    def __init__(
+        self,
+        channels: Sequence[int] = (16, 16, 32, 64, 128),
+        out_channels: int = 1024,
+        in_channels: int = 3,
+        generator: torch.Generator | None = None,
+        field_norm: bool = False,
+        pools: int = 3,
+        activation: str = "relu",
+    ) -> None:
         super().__init__()
         channels = tuple(int(c) for c in channels)
         if len(channels) != 5 or min(channels) < 1:
@@ -327,8 +398,10 @@ class C8ImageEncoder(nn.Module):
         self.lift = LiftingConv(in_channels, channels[0], 5, bias=not field_norm, generator=generator)
         self.lift_norm = FieldNorm(channels[0]) if field_norm else nn.Identity()
         self.stages = nn.ModuleList(
-            nn.Sequential(ResidualBlock(channels[s], channels[s + 1], generator, field_norm, activation),
-                          ResidualBlock(channels[s + 1], channels[s + 1], generator, field_norm, activation))
+            nn.Sequential(
+                ResidualBlock(channels[s], channels[s + 1], generator, field_norm, activation),
+                ResidualBlock(channels[s + 1], channels[s + 1], generator, field_norm, activation),
+            )
             for s in range(4)
         )
         # the trunk's output is a sum of ReLUs (all positive): centring it keeps the head's outputs from
@@ -368,5 +441,15 @@ class C8ImageEncoder(nn.Module):
         return out
 
 
-__all__ = ["GROUP_ORDER", "ENCODER_ACTIVATIONS", "encoder_activation", "steerable_basis", "LiftingConv", "RegularConv", "InvariantConv", "FieldNorm", "ResidualBlock",
-           "C8ImageEncoder"]
+__all__ = [
+    "GROUP_ORDER",
+    "ENCODER_ACTIVATIONS",
+    "encoder_activation",
+    "steerable_basis",
+    "LiftingConv",
+    "RegularConv",
+    "InvariantConv",
+    "FieldNorm",
+    "ResidualBlock",
+    "C8ImageEncoder",
+]

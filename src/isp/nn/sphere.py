@@ -40,7 +40,7 @@ Pipeline of :class:`ImageToSphereEncoder` (N = B * T images):
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import torch
 from torch import nn
@@ -115,8 +115,10 @@ class OrthographicProjection(nn.Module):
     def forward(self, features: torch.Tensor) -> torch.Tensor:
         """(N, C, s, s) -> (N, C, P)."""
         if features.ndim != 4 or features.shape[-2:] != (self.map_size, self.map_size):
-            raise ValueError(f"OrthographicProjection: expected features (N, C, {self.map_size}, {self.map_size}), "
-                             f"got {tuple(features.shape)}")
+            raise ValueError(
+                f"OrthographicProjection: expected features (N, C, {self.map_size}, {self.map_size}), "
+                f"got {tuple(features.shape)}"
+            )
         return features.flatten(2) @ self.matrix().transpose(0, 1)
 
 
@@ -165,10 +167,19 @@ class ImageToSphereEncoder(nn.Module):
             (:data:`isp.nn.image_encoder.ENCODER_ACTIVATIONS`; published: relu).
     """
 
-    def __init__(self, image_shape: Sequence[int] = (3, 76, 76), channels: Sequence[int] = (16, 16, 32, 64, 128),
-                 out_channels: int = 1024, nside: int = 8, lmax: int = 6, sigma: float = 0.2,
-                 generator: torch.Generator | None = None, field_norm: bool = False, pools: int = 3,
-                 activation: str = "relu") -> None:
+    def __init__(
+        self,
+        image_shape: Sequence[int] = (3, 76, 76),
+        channels: Sequence[int] = (16, 16, 32, 64, 128),
+        out_channels: int = 1024,
+        nside: int = 8,
+        lmax: int = 6,
+        sigma: float = 0.2,
+        generator: torch.Generator | None = None,
+        field_norm: bool = False,
+        pools: int = 3,
+        activation: str = "relu",
+    ) -> None:
         super().__init__()
         image_shape = tuple(int(s) for s in image_shape)
         if len(image_shape) != 3 or image_shape[1] != image_shape[2]:
@@ -176,8 +187,15 @@ class ImageToSphereEncoder(nn.Module):
         self.image_shape = image_shape
         self.lmax = lmax
         self.out_channels = int(out_channels)
-        self.cnn = C8ImageEncoder(channels, out_channels, in_channels=image_shape[0], generator=generator,
-                                  field_norm=field_norm, pools=pools, activation=activation)
+        self.cnn = C8ImageEncoder(
+            channels,
+            out_channels,
+            in_channels=image_shape[0],
+            generator=generator,
+            field_norm=field_norm,
+            pools=pools,
+            activation=activation,
+        )
         self.map_size = C8ImageEncoder.output_size(image_shape[1], pools)
         if self.map_size < 1:
             raise ValueError(f"ImageToSphereEncoder: image side {image_shape[1]} is too small for {pools} poolings")
@@ -193,8 +211,9 @@ class ImageToSphereEncoder(nn.Module):
         features, camera frame."""
         if images.ndim != 4 or tuple(images.shape[1:]) != self.image_shape or not images.is_floating_point():
             expected = ", ".join(map(str, self.image_shape))
-            raise ValueError(f"ImageToSphereEncoder: expected float images (N, {expected}), "
-                             f"got {tuple(images.shape)} {images.dtype}")
+            raise ValueError(
+                f"ImageToSphereEncoder: expected float images (N, {expected}), got {tuple(images.shape)} {images.dtype}"
+            )
         return self.cnn.act(self.projection(self.cnn(images)))
 
     def camera_coefficients(self, images: torch.Tensor) -> torch.Tensor:
@@ -204,8 +223,10 @@ class ImageToSphereEncoder(nn.Module):
     def correct(self, coefficients: torch.Tensor, rotations: torch.Tensor) -> torch.Tensor:
         """Camera-frame (N, C, d) and hand orientations (N, 3, 3) -> world-frame (N, C, d)."""
         if rotations.shape != (coefficients.shape[0], 3, 3):
-            raise ValueError(f"ImageToSphereEncoder: expected rotations ({coefficients.shape[0]}, 3, 3), "
-                             f"got {tuple(rotations.shape)}")
+            raise ValueError(
+                f"ImageToSphereEncoder: expected rotations ({coefficients.shape[0]}, 3, 3), "
+                f"got {tuple(rotations.shape)}"
+            )
         return equivariance_correction(coefficients, rotations, self.lmax)
 
     def forward(self, images: torch.Tensor, rotations: torch.Tensor) -> torch.Tensor:
@@ -213,5 +234,11 @@ class ImageToSphereEncoder(nn.Module):
         return self.correct(self.camera_coefficients(images), rotations)
 
 
-__all__ = ["orthographic_image_points", "map_cell_centres", "OrthographicProjection", "HarmonicTransform",
-           "equivariance_correction", "ImageToSphereEncoder"]
+__all__ = [
+    "orthographic_image_points",
+    "map_cell_centres",
+    "OrthographicProjection",
+    "HarmonicTransform",
+    "equivariance_correction",
+    "ImageToSphereEncoder",
+]

@@ -28,13 +28,13 @@ from __future__ import annotations
 
 import functools
 import math
-from typing import Callable
+from collections.abc import Callable
 
 import torch
 from torch import nn
 
-from isp.geometry.groups import gram_is_full_rank
 from isp.geometry.grids import healpix_sphere
+from isp.geometry.groups import gram_is_full_rank
 from isp.geometry.harmonics import flat_wigner, sh_dim, so3_block_slices, so3_dim, spherical_harmonics, wigner_D_list
 
 __all__ = [
@@ -118,7 +118,7 @@ def _kernel_wigner(grid: torch.Tensor, lmax: int) -> torch.Tensor:
     return torch.cat([d.flatten(-2) for d in wigner_D_list(grid.to(torch.float64), lmax)], -1)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _local_kernel_wigner(lmax: int) -> torch.Tensor:
     return _kernel_wigner(so3_local_grid(), lmax)
 
@@ -244,7 +244,9 @@ class SO3Conv(_KernelConv):
         per-degree products of ``forward`` and the sampling after them."""
         _check_last(x, so3_dim(self.lmax), self.in_channels, "SO3Conv")
         if wigner.shape[0] != so3_dim(self.lmax):
-            raise ValueError(f"SO3Conv.sampled: expected a sampling matrix ({so3_dim(self.lmax)}, |S|), got {tuple(wigner.shape)}")
+            raise ValueError(
+                f"SO3Conv.sampled: expected a sampling matrix ({so3_dim(self.lmax)}, |S|), got {tuple(wigner.shape)}"
+            )
         G = self._cached("sampled", lambda: self.sample_kernel(wigner), wigner.data_ptr(), wigner._version)
         return (x.flatten(-2) @ G).unflatten(-1, (wigner.shape[1], self.out_channels))
 

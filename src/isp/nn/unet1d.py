@@ -20,7 +20,7 @@ forward pass for all N sequences together.
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from collections.abc import Sequence
 
 import torch
 import torch.nn.functional as F
@@ -137,35 +137,47 @@ class ConditionalUnet1D(nn.Module):
         for i, (c_in, c_out) in enumerate(levels):
             last = i == len(levels) - 1
             self.down.append(
-                nn.ModuleList([
-                    block(c_in, c_out),
-                    block(c_out, c_out),
-                    nn.Conv1d(c_out, c_out, 3, stride=2, padding=1) if not last else nn.Identity(),
-                ])
+                nn.ModuleList(
+                    [
+                        block(c_in, c_out),
+                        block(c_out, c_out),
+                        nn.Conv1d(c_out, c_out, 3, stride=2, padding=1) if not last else nn.Identity(),
+                    ]
+                )
             )
         self.mid = nn.ModuleList([block(down_dims[-1], down_dims[-1]), block(down_dims[-1], down_dims[-1])])
         self.up = nn.ModuleList()
         for c_in, c_out in reversed(levels[1:]):
             self.up.append(
-                nn.ModuleList([
-                    block(2 * c_out, c_in),
-                    block(c_in, c_in),
-                    nn.ConvTranspose1d(c_in, c_in, 4, stride=2, padding=1),
-                ])
+                nn.ModuleList(
+                    [
+                        block(2 * c_out, c_in),
+                        block(c_in, c_in),
+                        nn.ConvTranspose1d(c_in, c_in, 4, stride=2, padding=1),
+                    ]
+                )
             )
-        self.final = nn.Sequential(Conv1dBlock(down_dims[0], down_dims[0], kernel_size, n_groups), nn.Conv1d(down_dims[0], input_dim, 1))
+        self.final = nn.Sequential(
+            Conv1dBlock(down_dims[0], down_dims[0], kernel_size, n_groups), nn.Conv1d(down_dims[0], input_dim, 1)
+        )
 
     @property
     def temporal_factor(self) -> int:
         """The horizon must be a multiple of this (one halving per downsampling)."""
         return 2 ** (len(self.down_dims) - 1)
 
-    def forward(self, sample: torch.Tensor, timestep: torch.Tensor | int, global_cond: torch.Tensor | None = None) -> torch.Tensor:
+    def forward(
+        self, sample: torch.Tensor, timestep: torch.Tensor | int, global_cond: torch.Tensor | None = None
+    ) -> torch.Tensor:
         if sample.ndim != 3 or sample.shape[-1] != self.input_dim:
-            raise ValueError(f"ConditionalUnet1D: sample must be (N, horizon, {self.input_dim}), got {tuple(sample.shape)}")
+            raise ValueError(
+                f"ConditionalUnet1D: sample must be (N, horizon, {self.input_dim}), got {tuple(sample.shape)}"
+            )
         N, L = sample.shape[0], sample.shape[1]
         if L % self.temporal_factor:
-            raise ValueError(f"ConditionalUnet1D: horizon {L} is not divisible by {self.temporal_factor} (down_dims {self.down_dims})")
+            raise ValueError(
+                f"ConditionalUnet1D: horizon {L} is not divisible by {self.temporal_factor} (down_dims {self.down_dims})"
+            )
         timestep = torch.as_tensor(timestep, device=sample.device)
         if timestep.ndim == 0:
             timestep = timestep.expand(N)

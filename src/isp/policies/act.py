@@ -95,7 +95,9 @@ class ACTPolicy(Policy):
         self.proprio_proj = nn.Linear(PROPRIO_DIM, d)
         self.token_embed = nn.Parameter(torch.randn(1 + T, d) * 0.02)  # latent and proprio tokens
         self.encoder = _encoder(config, config.enc_layers)
-        decoder_layer = nn.TransformerDecoderLayer(d, config.nheads, config.dim_feedforward, config.dropout, batch_first=True)
+        decoder_layer = nn.TransformerDecoderLayer(
+            d, config.nheads, config.dim_feedforward, config.dropout, batch_first=True
+        )
         self.decoder = nn.TransformerDecoder(decoder_layer, config.dec_layers, norm=nn.LayerNorm(d))
         self.queries = nn.Parameter(torch.randn(H, d) * 0.02)
         self.action_head = nn.Linear(d, ACTION_DIM)
@@ -111,7 +113,9 @@ class ACTPolicy(Policy):
     def encode_latent(self, proprio: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Current proprio (B, 11), normalised chunk (B, H, 10) -> mu, logvar (B, latent)."""
         B = action.shape[0]
-        tokens = torch.cat([self.cls_token.expand(B, -1, -1), self.vae_proprio_proj(proprio)[:, None], self.vae_action_proj(action)], 1)
+        tokens = torch.cat(
+            [self.cls_token.expand(B, -1, -1), self.vae_proprio_proj(proprio)[:, None], self.vae_action_proj(action)], 1
+        )
         out = self.vae_encoder(tokens + self.vae_positions)
         return self.vae_latent(out[:, 0]).chunk(2, dim=-1)
 
@@ -122,7 +126,9 @@ class ACTPolicy(Policy):
         features = self.image_proj(self.backbone(image.flatten(0, 1)))  # (B T, d, h, w)
         features = features.flatten(2).transpose(1, 2).unflatten(0, (B, T))  # (B, T, h w, d)
         image_tokens = (features + self.image_positions + self.step_embed).flatten(1, 2)
-        extra = torch.cat([self.latent_proj(z)[:, None], self.proprio_proj(proprio_features(obs))], 1) + self.token_embed
+        extra = (
+            torch.cat([self.latent_proj(z)[:, None], self.proprio_proj(proprio_features(obs))], 1) + self.token_embed
+        )
         memory = self.encoder(torch.cat([extra, image_tokens], 1))
         out = self.decoder(self.queries.repeat(B, 1, 1), memory)
         return self.action_head(out)
@@ -162,7 +168,14 @@ class ACTPolicy(Policy):
         start, n = self.config.n_obs_steps - 1, self.config.n_action_steps
         chunk = self.predict_chunk(obs)[:, start:]  # steps t, t + 1, ...
         action = self._ensembled(chunk, n) if self.config.temporal_ensemble else chunk[:, :n]
-        return torch.cat([action[..., : ROT6D.start], matrix_to_rot6d(rot6d_to_matrix(action[..., ROT6D])), action[..., ROT6D.stop :]], -1)
+        return torch.cat(
+            [
+                action[..., : ROT6D.start],
+                matrix_to_rot6d(rot6d_to_matrix(action[..., ROT6D])),
+                action[..., ROT6D.stop :],
+            ],
+            -1,
+        )
 
     def _ensembled(self, chunk: torch.Tensor, n: int) -> torch.Tensor:
         """Store ``chunk`` (B, L, 10) as starting at the current step; average steps now .. now + n - 1."""
@@ -175,7 +188,9 @@ class ACTPolicy(Policy):
         steps = []
         for s in range(now, now + n):
             covering = [c[:, s - t0] for t0, c in self._ensemble if t0 <= s < t0 + c.shape[1]]
-            weights = torch.exp(-self.config.ensemble_decay * torch.arange(len(covering), dtype=chunk.dtype, device=chunk.device))
+            weights = torch.exp(
+                -self.config.ensemble_decay * torch.arange(len(covering), dtype=chunk.dtype, device=chunk.device)
+            )
             steps.append(torch.einsum("k,kbd->bd", weights / weights.sum(), torch.stack(covering)))
         self._ensemble_time = now + n
         self._ensemble = [(t0, c) for t0, c in self._ensemble if t0 + c.shape[1] > self._ensemble_time]

@@ -98,7 +98,12 @@ class SeededAgent(PolicyAgent):
     actions, which is how the networked closed loop is compared with the in-process one.
     """
 
-    def __init__(self, policy: Policy, device: str | torch.device = "cpu", camera: Callable[[np.ndarray], np.ndarray] | None = None):
+    def __init__(
+        self,
+        policy: Policy,
+        device: str | torch.device = "cpu",
+        camera: Callable[[np.ndarray], np.ndarray] | None = None,
+    ):
         super().__init__(policy, device, camera)
         self.generator: torch.Generator | None = None
         self.episode_seed: int | None = None
@@ -108,7 +113,9 @@ class SeededAgent(PolicyAgent):
             self.generator = None
             return
         if not takes_generator(self.policy):
-            raise ValueError(f"policy {self.policy.name!r}: predict_action takes no generator, so sampling cannot be seeded")
+            raise ValueError(
+                f"policy {self.policy.name!r}: predict_action takes no generator, so sampling cannot be seeded"
+            )
         self.generator = torch.Generator(device=self.device).manual_seed(int(seed))
 
     def bind(self, env: object, seed: int) -> None:

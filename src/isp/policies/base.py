@@ -54,10 +54,10 @@ _POLICY_MODULES: dict[str, str] = {
     "equidiff": "isp.policies.equidiff",
     "act": "isp.policies.act",
 }
-_REGISTRY: dict[str, type["Policy"]] = {}
+_REGISTRY: dict[str, type[Policy]] = {}
 
 
-def register_policy(cls: type["Policy"]) -> type["Policy"]:
+def register_policy(cls: type[Policy]) -> type[Policy]:
     """Class decorator: make ``cls`` reachable as ``make_policy(cls.name)``."""
     _REGISTRY[cls.name] = cls
     return cls
@@ -67,17 +67,19 @@ def policy_names() -> list[str]:
     return sorted(_POLICY_MODULES)
 
 
-def policy_class(name: str) -> type["Policy"]:
+def policy_class(name: str) -> type[Policy]:
     if name not in _REGISTRY:
         if name not in _POLICY_MODULES:
             raise ConfigError(f"unknown policy {name!r}; known policies: {', '.join(policy_names())}")
         importlib.import_module(_POLICY_MODULES[name])
         if name not in _REGISTRY:
-            raise ConfigError(f"policy {name!r} is not available yet (module {_POLICY_MODULES[name]} did not register it)")
+            raise ConfigError(
+                f"policy {name!r} is not available yet (module {_POLICY_MODULES[name]} did not register it)"
+            )
     return _REGISTRY[name]
 
 
-def make_policy(name: str, preset: str | None = None, **overrides: Any) -> "Policy":
+def make_policy(name: str, preset: str | None = None, **overrides: Any) -> Policy:
     """Build policy ``name`` at the paper's sizes (``preset=None``) or a named preset, with overrides."""
     cls = policy_class(name)
     return cls(build_config(cls.config_class, preset, **overrides))
@@ -137,7 +139,9 @@ class Policy(nn.Module):
         B = image.shape[0]
         for key, tail in OBS_KEYS.items():
             if tuple(obs[key].shape) != (B, T, *tail):
-                raise ValueError(f"observation {key!r}: expected shape ({B}, {T}, {', '.join(map(str, tail))}), got {tuple(obs[key].shape)}")
+                raise ValueError(
+                    f"observation {key!r}: expected shape ({B}, {T}, {', '.join(map(str, tail))}), got {tuple(obs[key].shape)}"
+                )
         out = dict(obs)
         dtype = self.normalizer_scale.dtype
         image = crop_images(image, (H, W), random=self.training)
@@ -224,7 +228,9 @@ def read_checkpoint(directory: str | os.PathLike) -> dict[str, Any]:
         if key not in payload:
             raise CheckpointError(f"{path}: missing key {key!r}")
     if payload["format"] != CHECKPOINT_FORMAT:
-        raise CheckpointError(f"{path}: checkpoint format {payload['format']!r}, this version reads {CHECKPOINT_FORMAT}")
+        raise CheckpointError(
+            f"{path}: checkpoint format {payload['format']!r}, this version reads {CHECKPOINT_FORMAT}"
+        )
     return payload
 
 
@@ -258,7 +264,9 @@ def load_policy(directory: str | os.PathLike, expected_policy: str | None = None
         )
     for key, value in state.items():
         if tuple(value.shape) != tuple(expected[key].shape):
-            raise CheckpointError(f"{weights}: tensor {key!r} has shape {tuple(value.shape)}, expected {tuple(expected[key].shape)}")
+            raise CheckpointError(
+                f"{weights}: tensor {key!r} has shape {tuple(value.shape)}, expected {tuple(expected[key].shape)}"
+            )
     policy.load_state_dict(state)
     policy.eval()
     return policy

@@ -97,6 +97,7 @@ from isp.policies.diffusion_config import (  # noqa: F401  (CPU_OBSERVATION, ACT
     DiffusionConfig,
 )
 
+
 def _translate(action: torch.Tensor, offset: torch.Tensor) -> torch.Tensor:
     """(..., 10) actions with ``offset`` (..., 3) added to the positions."""
     return torch.cat([action[..., :3] + offset, action[..., 3:]], -1)
@@ -229,8 +230,10 @@ class DiffusionPolicyBase(Policy):
         flow = self.config.objective == "flow_matching"
         key, allowed = ("flow_integrator", FLOW_INTEGRATORS) if flow else ("sampler", SAMPLERS)
         if sampler not in allowed:
-            raise ConfigError(f"set_sampler({sampler!r}): a policy trained with objective {self.config.objective!r} "
-                              f"samples with one of {', '.join(allowed)}")
+            raise ConfigError(
+                f"set_sampler({sampler!r}): a policy trained with objective {self.config.objective!r} "
+                f"samples with one of {', '.join(allowed)}"
+            )
         self.config = dataclasses.replace(self.config, num_inference_steps=steps, **{key: sampler})
         self._sampling = None if flow else sampling_table(self.config, sampler, self.config.inference_steps)
         self._sampling_on_device: dict[tuple[torch.device, torch.dtype], tuple[torch.Tensor, torch.Tensor]] = {}
@@ -265,7 +268,9 @@ class DiffusionPolicyBase(Policy):
         elif mode == "none":
             pos = torch.zeros_like(pos)
         elif self.training and sigma > 0.0:
-            pos = pos + torch.randn(pos.shape[0], 1, 3, device=pos.device, dtype=pos.dtype) * (sigma / self.normalizer_scale)
+            pos = pos + torch.randn(pos.shape[0], 1, 3, device=pos.device, dtype=pos.dtype) * (
+                sigma / self.normalizer_scale
+            )
         else:
             return obs
         return {**obs, "eef_pos": pos}
@@ -294,7 +299,9 @@ class DiffusionPolicyBase(Policy):
             timestep = self.config.num_train_timesteps * t.view(B)
         else:
             timestep = torch.randint(0, self.config.num_train_timesteps, (B,), device=action.device)
-            noisy = self.sqrt_abar[timestep, None, None] * action + self.sqrt_one_minus_abar[timestep, None, None] * noise
+            noisy = (
+                self.sqrt_abar[timestep, None, None] * action + self.sqrt_one_minus_abar[timestep, None, None] * noise
+            )
             target = noise if self.config.prediction_type == "epsilon" else action
         pred = self.denoise_with_cond(cond, noisy, timestep)
         return torch.nn.functional.mse_loss(pred, target)
@@ -319,7 +326,9 @@ class DiffusionPolicyBase(Policy):
             # all noise at once: z[0] starts the chain, z[i + 1] is the noise of step i
             z = torch.randn(shape, generator=generator, device=noise_device, dtype=dtype).to(device)
         elif tuple(noise.shape) != shape:
-            raise ValueError(f"noise: expected shape {shape} (sampler steps + 1, B, horizon, 10), got {tuple(noise.shape)}")
+            raise ValueError(
+                f"noise: expected shape {shape} (sampler steps + 1, B, horizon, 10), got {tuple(noise.shape)}"
+            )
         else:
             z = noise.to(device=device, dtype=dtype)
         if self.config.objective == "flow_matching":

@@ -21,8 +21,12 @@ PREDICTION_TYPES = ("epsilon", "sample")
 OBSERVED_POSITIONS = ("absolute", "motion", "none")
 #: what every ``cpu`` preset sees and predicts (so a study compares networks, not inputs): one
 #: observation step without the hand's position, the chunk relative to the current pose, 8 DDIM steps
-CPU_OBSERVATION: dict[str, object] = {"n_obs_steps": 1, "observed_position": "none", "action_frame": "eef_offset",
-                                      "num_inference_steps": 8}
+CPU_OBSERVATION: dict[str, object] = {
+    "n_obs_steps": 1,
+    "observed_position": "none",
+    "action_frame": "eef_offset",
+    "num_inference_steps": 8,
+}
 
 
 @dataclasses.dataclass
@@ -91,21 +95,30 @@ class DiffusionConfig(PolicyConfig):
         if self.objective not in OBJECTIVES:
             raise ConfigError(f"config key 'objective': {self.objective!r} is not one of {', '.join(OBJECTIVES)}")
         if self.flow_integrator not in FLOW_INTEGRATORS:
-            raise ConfigError(f"config key 'flow_integrator': {self.flow_integrator!r} is not one of "
-                              f"{', '.join(FLOW_INTEGRATORS)}")
+            raise ConfigError(
+                f"config key 'flow_integrator': {self.flow_integrator!r} is not one of {', '.join(FLOW_INTEGRATORS)}"
+            )
         if self.action_frame not in ACTION_FRAMES:
-            raise ConfigError(f"config key 'action_frame': {self.action_frame!r} is not one of {', '.join(ACTION_FRAMES)}")
+            raise ConfigError(
+                f"config key 'action_frame': {self.action_frame!r} is not one of {', '.join(ACTION_FRAMES)}"
+            )
         if self.prediction_type not in PREDICTION_TYPES:
-            raise ConfigError(f"prediction_type {self.prediction_type!r}: expected one of {', '.join(PREDICTION_TYPES)}")
+            raise ConfigError(
+                f"prediction_type {self.prediction_type!r}: expected one of {', '.join(PREDICTION_TYPES)}"
+            )
         if self.sampler not in SAMPLERS:
             raise ConfigError(f"sampler {self.sampler!r}: expected one of {', '.join(SAMPLERS)}")
         if self.beta_schedule not in BETA_SCHEDULES:
             raise ConfigError(f"beta_schedule {self.beta_schedule!r}: expected one of {', '.join(BETA_SCHEDULES)}")
         if self.observed_position not in OBSERVED_POSITIONS:
-            raise ConfigError(f"observed_position {self.observed_position!r}: expected one of {', '.join(OBSERVED_POSITIONS)}")
+            raise ConfigError(
+                f"observed_position {self.observed_position!r}: expected one of {', '.join(OBSERVED_POSITIONS)}"
+            )
         if self.position_noise > 0.0 and self.observed_position != "absolute":
-            raise ConfigError("position_noise blurs absolute positions; it needs observed_position='absolute', "
-                              f"got {self.observed_position!r}")
+            raise ConfigError(
+                "position_noise blurs absolute positions; it needs observed_position='absolute', "
+                f"got {self.observed_position!r}"
+            )
         if not self.position_noise >= 0.0:
             raise ConfigError(f"position_noise must be >= 0 (metres), got {self.position_noise}")
         if self.noise_draws < 1:

@@ -73,7 +73,9 @@ class EMA:
         torch._foreach_lerp_(self._params, [p.detach() for p in params], 1.0 - decay)
         buffers = _persistent_buffers(model)
         if len(buffers) != len(self._buffers):
-            raise ValueError(f"EMA.update: model has {len(buffers)} persistent buffers, the average has {len(self._buffers)}")
+            raise ValueError(
+                f"EMA.update: model has {len(buffers)} persistent buffers, the average has {len(self._buffers)}"
+            )
         if buffers:
             torch._foreach_copy_(self._buffers, buffers)
         return decay

@@ -56,7 +56,9 @@ class EquiDiff(DiffusionPolicyBase):
         self.decoder = FrameDecoder(cyclic_group_z(config.group_order), n_scalars=1, n_vectors=_VECTOR_BLOCKS)
         self.image_encoder = image_encoder_for(config)
         hidden = config.enc_hidden
-        self.obs_mlp = nn.Sequential(nn.Linear(config.image_feature_dim + PROPRIO_DIM, hidden), nn.Mish(), nn.Linear(hidden, hidden))
+        self.obs_mlp = nn.Sequential(
+            nn.Linear(config.image_feature_dim + PROPRIO_DIM, hidden), nn.Mish(), nn.Linear(hidden, hidden)
+        )
         self.action_embed = nn.Sequential(nn.Linear(ACTION_DIM, config.action_embed_dim), nn.ReLU())
         self.unet = self.build_unet(config.action_embed_dim, config.n_obs_steps * hidden)
         self.action_out = nn.Linear(config.action_embed_dim, ACTION_DIM)
@@ -72,7 +74,9 @@ class EquiDiff(DiffusionPolicyBase):
         """(B, L, 3k + s) with k leading 3-vectors -> (B, |H|, L, 3k + s): vectors h^-1 v, scalars copied."""
         B, L, D = x.shape
         G = self.group.shape[0]
-        vectors = vectors_to_frames(x[..., : 3 * _VECTOR_BLOCKS].unflatten(-1, (_VECTOR_BLOCKS, 3)), self.group)  # (B, L, k, G, 3)
+        vectors = vectors_to_frames(
+            x[..., : 3 * _VECTOR_BLOCKS].unflatten(-1, (_VECTOR_BLOCKS, 3)), self.group
+        )  # (B, L, k, G, 3)
         lifted = vectors.permute(0, 3, 1, 2, 4).flatten(-2)  # (B, G, L, 3k)
         scalars = x[:, None, :, 3 * _VECTOR_BLOCKS :].expand(B, G, L, D - 3 * _VECTOR_BLOCKS)
         return torch.cat([lifted, scalars], dim=-1)

@@ -53,7 +53,9 @@ def parse_frame_rotation(spec: str) -> np.ndarray:
     text = spec.strip().lower()
 
     def fail(why: str) -> ConfigError:
-        return ConfigError(f"frame rotation {spec!r}: {why}; expected e.g. 'z:90', 'x:30,z:45', 'quat:x,y,z,w' or 'i60:K'")
+        return ConfigError(
+            f"frame rotation {spec!r}: {why}; expected e.g. 'z:90', 'x:30,z:45', 'quat:x,y,z,w' or 'i60:K'"
+        )
 
     kind, _, rest = text.partition(":")
     if not rest:

@@ -109,8 +109,10 @@ class ResNetFeatureMap(nn.Module):
         with torch.no_grad():
             side = int(self.backbone(torch.zeros(1, *image_shape)).shape[-1])
         if side < self.map_size:
-            raise ConfigError(f"image_encoder 'resnet': its {side}x{side} map for images {tuple(image_shape)} is "
-                              f"smaller than the C8 CNN's {self.map_size}x{self.map_size}")
+            raise ConfigError(
+                f"image_encoder 'resnet': its {side}x{side} map for images {tuple(image_shape)} is "
+                f"smaller than the C8 CNN's {self.map_size}x{self.map_size}"
+            )
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
         return F.relu(self.head(F.adaptive_avg_pool2d(self.backbone(images), self.map_size)))
@@ -120,8 +122,16 @@ class ResNetSphereEncoder(nn.Module):
     """:class:`~isp.nn.sphere.ImageToSphereEncoder` with a :class:`ResNetFeatureMap` in place of the C8 CNN
     (the same projection, harmonic transform and correction, the same methods and shapes)."""
 
-    def __init__(self, image_shape: tuple[int, int, int], out_channels: int, width: int, nside: int, lmax: int,
-                 sigma: float, pools: int = 3):
+    def __init__(
+        self,
+        image_shape: tuple[int, int, int],
+        out_channels: int,
+        width: int,
+        nside: int,
+        lmax: int,
+        sigma: float,
+        pools: int = 3,
+    ):
         super().__init__()
         self.lmax = lmax
         self.cnn = ResNetFeatureMap(image_shape, out_channels, width, pools)
@@ -147,7 +157,9 @@ class FlatImageEncoder(nn.Module):
     def __init__(self, cnn: nn.Module, cnn_channels: int, map_size: int, channels: int):
         super().__init__()
         self.cnn = cnn
-        self.mlp = nn.Sequential(nn.Linear(cnn_channels * map_size**2, channels), nn.ReLU(), nn.Linear(channels, channels))
+        self.mlp = nn.Sequential(
+            nn.Linear(cnn_channels * map_size**2, channels), nn.ReLU(), nn.Linear(channels, channels)
+        )
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
         return self.mlp(self.cnn(images).flatten(1))
@@ -175,24 +187,44 @@ class IspPolicy(DiffusionPolicyBase):
         if c.sphere:
             if c.image_encoder == "c8":
                 self.sphere_encoder = ImageToSphereEncoder(
-                    c.image_shape, c.encoder_channels, c.encoder_out_channels, c.sphere_nside, L, c.projection_sigma,
-                    field_norm=c.encoder_field_norm, pools=c.encoder_pools, activation=c.encoder_activation,
+                    c.image_shape,
+                    c.encoder_channels,
+                    c.encoder_out_channels,
+                    c.sphere_nside,
+                    L,
+                    c.projection_sigma,
+                    field_norm=c.encoder_field_norm,
+                    pools=c.encoder_pools,
+                    activation=c.encoder_activation,
                 )
             else:
                 self.sphere_encoder = ResNetSphereEncoder(
-                    c.image_shape, c.encoder_out_channels, c.resnet_width, c.sphere_nside, L, c.projection_sigma,
+                    c.image_shape,
+                    c.encoder_out_channels,
+                    c.resnet_width,
+                    c.sphere_nside,
+                    L,
+                    c.projection_sigma,
                     c.encoder_pools,
                 )
             self.image_branch = nn.Sequential(
-                S2Conv(c.encoder_out_channels, c1, L), act(),
-                SO3Conv(c1, c2, L), act(),
-                SO3Conv(c2, c3, L), act(),
+                S2Conv(c.encoder_out_channels, c1, L),
+                act(),
+                SO3Conv(c1, c2, L),
+                act(),
+                SO3Conv(c2, c3, L),
+                act(),
             )
         else:
             if c.image_encoder == "c8":
-                cnn = C8ImageEncoder(c.encoder_channels, c.encoder_out_channels, in_channels=c.image_shape[0],
-                                     field_norm=c.encoder_field_norm, pools=c.encoder_pools,
-                                     activation=c.encoder_activation)
+                cnn = C8ImageEncoder(
+                    c.encoder_channels,
+                    c.encoder_out_channels,
+                    in_channels=c.image_shape[0],
+                    field_norm=c.encoder_field_norm,
+                    pools=c.encoder_pools,
+                    activation=c.encoder_activation,
+                )
             else:
                 cnn = ResNetFeatureMap(c.image_shape, c.encoder_out_channels, c.resnet_width, c.encoder_pools)
             map_size = C8ImageEncoder.output_size(c.image_shape[1], c.encoder_pools)
@@ -206,7 +238,9 @@ class IspPolicy(DiffusionPolicyBase):
             self.sampler = GroupSampler(S, L)
             # group-shared temporal U-Net, head and equivariant decoder
             skip_action, skip_proprio = (ACTION_DIM, PROPRIO_LIFT_DIM) if c.local_frame_skip else (0, 0)
-            self.unet = self.build_unet(c.action_channels + skip_action, (c.obs_channels + skip_proprio) * c.n_obs_steps)
+            self.unet = self.build_unet(
+                c.action_channels + skip_action, (c.obs_channels + skip_proprio) * c.n_obs_steps
+            )
             self.head = nn.Linear(c.action_channels + skip_action, 1 + 3 * 3)
             self.decoder = FrameDecoder(S, 1, 3)
         else:
@@ -273,7 +307,9 @@ class IspPolicy(DiffusionPolicyBase):
         n = self.n_elements
         vectors = noisy_action[..., :9].unflatten(-1, (3, 3))  # position, column 0, column 1
         # the action conv and the sampling on S as one product (SO3Conv.sampled)
-        e = self.action_conv.sampled(self.action_embedding(noisy_action[..., 9:], vectors), self.sampler.wigner)  # (B, L, |S|, C)
+        e = self.action_conv.sampled(
+            self.action_embedding(noisy_action[..., 9:], vectors), self.sampler.wigner
+        )  # (B, L, |S|, C)
         if self.config.local_frame_skip:
             e = torch.cat([e, self.local_frame_lift(noisy_action[..., 9:], vectors)], -1)
         e = e.permute(0, 2, 1, 3).flatten(0, 1)  # (B |S|, L, C)

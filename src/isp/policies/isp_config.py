@@ -89,7 +89,14 @@ ABLATIONS: dict[str, dict[str, Any]] = {
     "no_equivariant_unet": {"equivariant_unet": False},
     "delta": {"rotation_correction": False, "action_frame": "gripper"},
 }
-_PRESETS: dict[str, dict[str, Any]] = {"tiny": _TINY, "small": _SMALL, "cpu": _CPU, "cpu_light": _CPU_LIGHT, "light": _LIGHT, **ABLATIONS}
+_PRESETS: dict[str, dict[str, Any]] = {
+    "tiny": _TINY,
+    "small": _SMALL,
+    "cpu": _CPU,
+    "cpu_light": _CPU_LIGHT,
+    "light": _LIGHT,
+    **ABLATIONS,
+}
 
 
 @dataclasses.dataclass
@@ -182,21 +189,31 @@ class IspConfig(DiffusionConfig):
         if self.activation not in ACTIVATIONS:
             raise ConfigError(f"config key 'activation': {self.activation!r} is not one of {', '.join(ACTIVATIONS)}")
         if self.encoder_activation not in ENCODER_ACTIVATIONS:
-            raise ConfigError(f"config key 'encoder_activation': {self.encoder_activation!r} is not one of "
-                              f"{', '.join(ENCODER_ACTIVATIONS)}")
+            raise ConfigError(
+                f"config key 'encoder_activation': {self.encoder_activation!r} is not one of "
+                f"{', '.join(ENCODER_ACTIVATIONS)}"
+            )
         if len(self.sphere_channels) != 3:
             raise ConfigError(f"config key 'sphere_channels': expected 3 channel counts, got {self.sphere_channels}")
         if self.sampling_offsets < 1 or self.lmax < 1:
             raise ConfigError(f"sampling_offsets and lmax must be >= 1, got {self.sampling_offsets} and {self.lmax}")
         if self.horizon % 2 ** (len(self.down_dims) - 1):
-            raise ConfigError(f"horizon {self.horizon} must be divisible by 2^(len(down_dims) - 1) = {2 ** (len(self.down_dims) - 1)}")
+            raise ConfigError(
+                f"horizon {self.horizon} must be divisible by 2^(len(down_dims) - 1) = {2 ** (len(self.down_dims) - 1)}"
+            )
         if self.image_encoder not in IMAGE_ENCODERS:
-            raise ConfigError(f"config key 'image_encoder': {self.image_encoder!r} is not one of {', '.join(IMAGE_ENCODERS)}")
+            raise ConfigError(
+                f"config key 'image_encoder': {self.image_encoder!r} is not one of {', '.join(IMAGE_ENCODERS)}"
+            )
         if self.local_frame_skip and not self.equivariant_unet:
-            raise ConfigError("config key 'local_frame_skip': it feeds the group-shared U-Net; set equivariant_unet=true")
+            raise ConfigError(
+                "config key 'local_frame_skip': it feeds the group-shared U-Net; set equivariant_unet=true"
+            )
         if not self.rotation_correction and self.action_frame != "gripper":
-            raise ConfigError("config key 'rotation_correction': false encodes the observation in the gripper frame, "
-                              "so the actions must be too (set action_frame=gripper)")
+            raise ConfigError(
+                "config key 'rotation_correction': false encodes the observation in the gripper frame, "
+                "so the actions must be too (set action_frame=gripper)"
+            )
 
     @property
     def is_equivariant(self) -> bool:

@@ -10,19 +10,40 @@ import signal
 import torch
 
 from isp.errors import ConfigError
-from isp.serve.server import DEFAULT_MAX_PAYLOAD, DEFAULT_MAX_SESSIONS, PolicyServer, is_loopback, server_from_checkpoint, tls_context
+from isp.serve.server import (
+    DEFAULT_MAX_PAYLOAD,
+    DEFAULT_MAX_SESSIONS,
+    PolicyServer,
+    is_loopback,
+    server_from_checkpoint,
+    tls_context,
+)
 
 TOKEN_ENV = "ISP_SERVE_TOKEN"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--checkpoint", required=True, help="checkpoint directory written by save_pretrained")
-    parser.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1; any other address needs --token)")
-    parser.add_argument("--port", type=int, default=8765, help="TCP port (default 8765; 0: any free port, printed at start-up)")
+    parser.add_argument(
+        "--host", default="127.0.0.1", help="address to bind (default 127.0.0.1; any other address needs --token)"
+    )
+    parser.add_argument(
+        "--port", type=int, default=8765, help="TCP port (default 8765; 0: any free port, printed at start-up)"
+    )
     parser.add_argument("--device", default="cpu", help="torch device for inference: cpu (default), cuda, cuda:1, ...")
     parser.add_argument("--token", default=None, help=f"shared secret clients must send (default: ${TOKEN_ENV})")
-    parser.add_argument("--max-payload", type=int, default=DEFAULT_MAX_PAYLOAD, help=f"largest accepted message in bytes (default {DEFAULT_MAX_PAYLOAD})")
-    parser.add_argument("--max-sessions", type=int, default=DEFAULT_MAX_SESSIONS, help=f"most robot connections at once (default {DEFAULT_MAX_SESSIONS})")
+    parser.add_argument(
+        "--max-payload",
+        type=int,
+        default=DEFAULT_MAX_PAYLOAD,
+        help=f"largest accepted message in bytes (default {DEFAULT_MAX_PAYLOAD})",
+    )
+    parser.add_argument(
+        "--max-sessions",
+        type=int,
+        default=DEFAULT_MAX_SESSIONS,
+        help=f"most robot connections at once (default {DEFAULT_MAX_SESSIONS})",
+    )
     parser.add_argument("--tls-cert", default=None, help="PEM certificate: serve wss:// (needs --tls-key)")
     parser.add_argument("--tls-key", default=None, help="PEM private key of --tls-cert")
     parser.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")
@@ -77,7 +98,10 @@ async def _serve(server: PolicyServer, checkpoint: str) -> None:
     health = url.replace("ws", "http", 1) + "/health"
     print(f"isp serve: {server.policy.name} from {checkpoint} on {url} (health: {health})", flush=True)
     if server.ssl_context is None and not is_loopback(server.host):
-        print("isp serve: warning: no TLS, the token travels in clear; use --tls-cert/--tls-key or an SSH tunnel", flush=True)
+        print(
+            "isp serve: warning: no TLS, the token travels in clear; use --tls-cert/--tls-key or an SSH tunnel",
+            flush=True,
+        )
     try:
         await stop.wait()
     finally:

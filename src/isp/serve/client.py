@@ -50,7 +50,12 @@ class PolicyClient:
     """Synchronous WebSocket client of ``isp serve``; safe to share between threads (one request at a time)."""
 
     def __init__(
-        self, url: str, token: str | None = None, timeout: float = 30.0, open_timeout: float = 10.0, cafile: str | None = None
+        self,
+        url: str,
+        token: str | None = None,
+        timeout: float = 30.0,
+        open_timeout: float = 10.0,
+        cafile: str | None = None,
     ):
         """``url`` ws://host:port or wss://host:port; ``cafile`` trusts a (self-signed) server certificate."""
         self.url = url
@@ -59,18 +64,22 @@ class PolicyClient:
         self._stack = contextlib.ExitStack()
         try:
             # entered as a context manager: websockets >= 17.1 deprecates bare connect()
-            self._ws: ClientConnection = self._stack.enter_context(connect(
-                url,
-                additional_headers=headers,
-                compression=None,
-                max_size=16 * 2**20,
-                open_timeout=open_timeout,
-                proxy=None,
-                **({"ssl": ssl.create_default_context(cafile=cafile)} if cafile else {}),
-            ))
+            self._ws: ClientConnection = self._stack.enter_context(
+                connect(
+                    url,
+                    additional_headers=headers,
+                    compression=None,
+                    max_size=16 * 2**20,
+                    open_timeout=open_timeout,
+                    proxy=None,
+                    **({"ssl": ssl.create_default_context(cafile=cafile)} if cafile else {}),
+                )
+            )
         except InvalidStatus as exc:
             body = exc.response.body.decode(errors="replace").strip()
-            raise ServeConnectionError(f"{url}: server refused the connection: HTTP {exc.response.status_code}: {body}") from None
+            raise ServeConnectionError(
+                f"{url}: server refused the connection: HTTP {exc.response.status_code}: {body}"
+            ) from None
         except (OSError, TimeoutError, InvalidHandshake, InvalidURI) as exc:  # ssl.SSLError is an OSError
             raise ServeConnectionError(f"{url}: cannot connect ({type(exc).__name__}: {exc})") from None
         self._lock = threading.Lock()
@@ -124,7 +133,7 @@ class PolicyClient:
     def close(self) -> None:
         self._stack.close()
 
-    def __enter__(self) -> "PolicyClient":
+    def __enter__(self) -> PolicyClient:
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -138,13 +147,17 @@ class PolicyClient:
             payload = protocol.pack({**message, "id": request_id})
             limit = getattr(self, "metadata", {}).get("max_payload")
             if limit is not None and len(payload) > limit:
-                raise ProtocolError(f"{message['type']} message of {len(payload)} bytes exceeds the server's limit of {limit} bytes")
+                raise ProtocolError(
+                    f"{message['type']} message of {len(payload)} bytes exceeds the server's limit of {limit} bytes"
+                )
             try:
                 self._ws.send(payload)
                 raw = self._ws.recv(timeout=self.timeout)
             except TimeoutError:
                 self.close()
-                raise ServeConnectionError(f"{self.url}: no reply to {message['type']!r} within {self.timeout} s; connection closed") from None
+                raise ServeConnectionError(
+                    f"{self.url}: no reply to {message['type']!r} within {self.timeout} s; connection closed"
+                ) from None
             except ConnectionClosed as exc:
                 raise ServeConnectionError(f"{self.url}: {_describe_close(exc)}") from None
         reply = protocol.unpack(raw)

@@ -15,8 +15,9 @@ from __future__ import annotations
 import functools
 import hashlib
 import os
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Callable, Sequence
+from typing import Any
 
 import numpy as np
 import torch
@@ -46,7 +47,7 @@ class ChunkRecorder:
         self.digests: dict[int, list[str]] = {}
         self.agents: list[Any] = []
 
-    def __call__(self) -> "_Recording":
+    def __call__(self) -> _Recording:
         self.agents.append(self.factory())
         return _Recording(self.agents[-1], self.digests)
 
@@ -107,7 +108,9 @@ class ClosedLoopComparison:
             f"  action chunks identical: {self.chunks_match} ({n_chunks} chunks compared)",
         ]
         for a, b in zip(self.local.episodes, self.remote.episodes):
-            lines.append(f"    seed {a.seed}: in-process {a.success!s:5} {a.max_reward:.2f} {a.steps:4d} steps | network {b.success!s:5} {b.max_reward:.2f} {b.steps:4d} steps")
+            lines.append(
+                f"    seed {a.seed}: in-process {a.success!s:5} {a.max_reward:.2f} {a.steps:4d} steps | network {b.success!s:5} {b.max_reward:.2f} {b.steps:4d} steps"
+            )
         return "\n".join(lines)
 
 
@@ -125,11 +128,25 @@ def compare_closed_loop(
     checkpoint = str(checkpoint)
     threads = None if workers <= 1 else max(1, (os.cpu_count() or 1) // workers)  # workers share the cores
     local_factory = ChunkRecorder(functools.partial(LocalAgent, checkpoint, device, threads))
-    local = evaluate(local_factory if workers <= 1 else local_factory.factory, task, seeds, workers=workers, env_kwargs=env_kwargs, progress=False)
+    local = evaluate(
+        local_factory if workers <= 1 else local_factory.factory,
+        task,
+        seeds,
+        workers=workers,
+        env_kwargs=env_kwargs,
+        progress=False,
+    )
     with ServerThread(server_from_checkpoint(checkpoint, device=device, num_threads=threads)) as server:
         remote_factory = ChunkRecorder(functools.partial(RemoteAgent, server.url))
         try:
-            remote = evaluate(remote_factory if workers <= 1 else remote_factory.factory, task, seeds, workers=workers, env_kwargs=env_kwargs, progress=False)
+            remote = evaluate(
+                remote_factory if workers <= 1 else remote_factory.factory,
+                task,
+                seeds,
+                workers=workers,
+                env_kwargs=env_kwargs,
+                progress=False,
+            )
         finally:
             remote_factory.close()
     return ClosedLoopComparison(task, local, remote, local_factory.digests, remote_factory.digests)

@@ -27,9 +27,10 @@ from __future__ import annotations
 import math
 import time
 from collections import deque
+from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
-from typing import Callable, Protocol
+from typing import Protocol
 
 import numpy as np
 
@@ -142,8 +143,15 @@ class ChunkExecutor:
         self.stats = ExecutorStats(latency_s=latency_estimate)
 
     @classmethod
-    def from_client(cls, client, get_frame, on_action, rate_hz: float, **kwargs) -> "ChunkExecutor":
-        return cls(client_request(client), get_frame, on_action, rate_hz, n_obs_steps=int(client.metadata["n_obs_steps"]), **kwargs)
+    def from_client(cls, client, get_frame, on_action, rate_hz: float, **kwargs) -> ChunkExecutor:
+        return cls(
+            client_request(client),
+            get_frame,
+            on_action,
+            rate_hz,
+            n_obs_steps=int(client.metadata["n_obs_steps"]),
+            **kwargs,
+        )
 
     @property
     def lead(self) -> int:
@@ -192,7 +200,9 @@ class ChunkExecutor:
         chunk.next_index = index + 1
         return chunk.actions[index]
 
-    def run(self, n_ticks: int | None = None, duration: float | None = None, should_stop: Callable[[], bool] | None = None) -> ExecutorStats:
+    def run(
+        self, n_ticks: int | None = None, duration: float | None = None, should_stop: Callable[[], bool] | None = None
+    ) -> ExecutorStats:
         """Tick at the fixed rate (absolute deadlines) until ``n_ticks``, ``duration`` or ``should_stop()``."""
         if n_ticks is None and duration is None and should_stop is None:
             raise ValueError("run() needs n_ticks, duration or should_stop, so that it stops by itself")
@@ -221,7 +231,7 @@ class ChunkExecutor:
         """Wait for a request still in flight and stop the background thread."""
         self.requester.close()
 
-    def __enter__(self) -> "ChunkExecutor":
+    def __enter__(self) -> ChunkExecutor:
         return self
 
     def __exit__(self, *exc: object) -> None:

@@ -64,7 +64,12 @@ class RemoteError(ISPError):
 def encode_array(array: np.ndarray) -> dict[str, Any]:
     array = np.ascontiguousarray(array)
     dtype = array.dtype.newbyteorder("<") if array.dtype.byteorder == ">" else array.dtype
-    return {ARRAY_TAG: True, "dtype": dtype.str, "shape": list(array.shape), "data": array.astype(dtype, copy=False).tobytes()}
+    return {
+        ARRAY_TAG: True,
+        "dtype": dtype.str,
+        "shape": list(array.shape),
+        "data": array.astype(dtype, copy=False).tobytes(),
+    }
 
 
 def decode_array(obj: Any, key: str) -> np.ndarray:
@@ -85,7 +90,9 @@ def decode_array(obj: Any, key: str) -> np.ndarray:
     dt = np.dtype(dtype)
     expected = math.prod(shape) * dt.itemsize  # Python ints: no overflow on absurd shapes
     if len(data) != expected:
-        raise ProtocolError(f"{key!r}: {len(data)} bytes do not match shape {tuple(shape)} of {dt.name} ({expected} bytes)")
+        raise ProtocolError(
+            f"{key!r}: {len(data)} bytes do not match shape {tuple(shape)} of {dt.name} ({expected} bytes)"
+        )
     return np.frombuffer(data, dtype=dt).reshape(shape)
 
 
@@ -122,7 +129,9 @@ def decode_frame(obj: Any, expected_keys: tuple[str, ...]) -> dict[str, np.ndarr
     missing = [k for k in expected_keys if k not in obj]
     unknown = sorted(str(k) for k in obj if k not in expected_keys)
     if missing or unknown:
-        raise ProtocolError(f"'obs' keys: missing {missing}, unexpected {unknown}; expected exactly {list(expected_keys)}")
+        raise ProtocolError(
+            f"'obs' keys: missing {missing}, unexpected {unknown}; expected exactly {list(expected_keys)}"
+        )
     return {key: decode_array(obj[key], f"obs.{key}") for key in expected_keys}
 
 

@@ -119,7 +119,10 @@ class PolicyServer:
         self.sessions: dict[int, Session | None] = {}  # None: being set up
         self._ids = itertools.count(1)
         self._worker = ThreadPoolExecutor(
-            max_workers=1, thread_name_prefix="isp-infer", initializer=torch.set_num_threads, initargs=(self.num_threads,)
+            max_workers=1,
+            thread_name_prefix="isp-infer",
+            initializer=torch.set_num_threads,
+            initargs=(self.num_threads,),
         )
         self._jobs = 0  # observe/infer jobs submitted to the worker and not finished
         self._server: Server | None = None
@@ -169,9 +172,13 @@ class PolicyServer:
             expected = f"Bearer {self.token}".encode()
             given = request.headers.get("Authorization", "").encode()
             if not hmac.compare_digest(given, expected):
-                return connection.respond(HTTPStatus.UNAUTHORIZED, "missing or wrong token (send 'Authorization: Bearer <token>')\n")
+                return connection.respond(
+                    HTTPStatus.UNAUTHORIZED, "missing or wrong token (send 'Authorization: Bearer <token>')\n"
+                )
         if len(self.sessions) >= self.max_sessions:
-            return connection.respond(HTTPStatus.SERVICE_UNAVAILABLE, f"server full: {self.max_sessions} sessions open; retry later\n")
+            return connection.respond(
+                HTTPStatus.SERVICE_UNAVAILABLE, f"server full: {self.max_sessions} sessions open; retry later\n"
+            )
         return None
 
     # ----- sessions ------------------------------------------------------------------------
@@ -221,10 +228,20 @@ class PolicyServer:
                 await self._send(ws, {"type": "reset", "id": request_id})
             elif kind in ("observe", "infer"):
                 if session.pending is not None:
-                    await self._send(ws, protocol.error_message(BUSY, "a request is already in flight on this session; wait for its reply", request_id))
+                    await self._send(
+                        ws,
+                        protocol.error_message(
+                            BUSY, "a request is already in flight on this session; wait for its reply", request_id
+                        ),
+                    )
                     return
                 if self._jobs >= self.max_sessions:  # jobs of clients that left still count until skipped
-                    await self._send(ws, protocol.error_message(BUSY, f"server busy: {self._jobs} requests queued; retry later", request_id))
+                    await self._send(
+                        ws,
+                        protocol.error_message(
+                            BUSY, f"server busy: {self._jobs} requests queued; retry later", request_id
+                        ),
+                    )
                     return
                 frame = protocol.decode_frame(message.get("obs"), FRAME_KEYS)
                 validate_frame(frame, self.camera, self.policy.config.image_shape)
@@ -251,7 +268,9 @@ class PolicyServer:
                 f"episode's frames are {before[0]}x{before[1]}; reset() before changing the image size"
             )
 
-    async def _run(self, ws: ServerConnection, session: Session, kind: str, frame: dict[str, np.ndarray], request_id: Any) -> None:
+    async def _run(
+        self, ws: ServerConnection, session: Session, kind: str, frame: dict[str, np.ndarray], request_id: Any
+    ) -> None:
         submitted = time.perf_counter()
 
         def job() -> tuple[np.ndarray | None, float, float] | None:
@@ -280,7 +299,13 @@ class PolicyServer:
                     reply = {"type": "observed", "id": request_id}
                 else:
                     self.requests_served += 1
-                    reply = {"type": "action", "id": request_id, "action": action, "queue_ms": queue_ms, "inference_ms": inference_ms}
+                    reply = {
+                        "type": "action",
+                        "id": request_id,
+                        "action": action,
+                        "queue_ms": queue_ms,
+                        "inference_ms": inference_ms,
+                    }
         finally:
             session.pending = None
             self._jobs -= 1
@@ -363,7 +388,9 @@ def tls_context(cert: str | os.PathLike, key: str | os.PathLike) -> ssl.SSLConte
     except FileNotFoundError as exc:
         raise ConfigError(f"{exc.filename or cert}: TLS certificate or key file not found") from None
     except ssl.SSLError as exc:
-        raise ConfigError(f"{cert} / {key}: not a matching PEM certificate and private key ({exc.reason or exc})") from None
+        raise ConfigError(
+            f"{cert} / {key}: not a matching PEM certificate and private key ({exc.reason or exc})"
+        ) from None
     return context
 
 
@@ -390,12 +417,13 @@ class ServerThread:
 
     def call(self, fn, *args):
         """Run ``fn(*args)`` on the server's loop and return its result (inspect state safely)."""
+
         async def wrapper():
             return fn(*args)
 
         return asyncio.run_coroutine_threadsafe(wrapper(), self._loop).result(timeout=10)
 
-    def start(self) -> "ServerThread":
+    def start(self) -> ServerThread:
         self._thread.start()
         asyncio.run_coroutine_threadsafe(self.server.start(), self._loop).result(timeout=30)
         return self
@@ -408,7 +436,7 @@ class ServerThread:
         self._thread.join(timeout=30)
         self._loop.close()
 
-    def __enter__(self) -> "ServerThread":
+    def __enter__(self) -> ServerThread:
         return self.start()
 
     def __exit__(self, *exc: object) -> None:

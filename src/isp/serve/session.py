@@ -32,7 +32,9 @@ def validate_frame(frame: dict[str, np.ndarray], camera: CameraPipeline, image_s
     for key, shape in OBS_KEYS.items():
         value = frame[key]
         if value.dtype not in FLOAT_DTYPES or value.shape != shape:
-            raise ValueError(f"obs {key!r}: expected a float32/float64 array of shape {shape}, got shape {value.shape} dtype {value.dtype}")
+            raise ValueError(
+                f"obs {key!r}: expected a float32/float64 array of shape {shape}, got shape {value.shape} dtype {value.dtype}"
+            )
         if not np.all(np.isfinite(value)):
             raise ValueError(f"obs {key!r}: contains NaN or inf ({value.tolist()})")
     norm = float(np.linalg.norm(frame["eef_quat"]))

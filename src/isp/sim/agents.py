@@ -60,7 +60,7 @@ class ReplayAgent:
         self.chunk = chunk
         self.actions: dict[int, np.ndarray] = {}
         with h5py.File(self.path, "r") as f:
-            for name, demo in f["data"].items():
+            for demo in f["data"].values():
                 self.actions[int(demo.attrs["seed"])] = np.array(demo["actions_10d"])
         self._current: np.ndarray | None = None
         self._t = 0

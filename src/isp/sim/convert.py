@@ -79,17 +79,24 @@ def _arm_config(env_args: dict[str, Any], path: str) -> dict[str, Any]:
 def delta_scaling(env_args: dict[str, Any], path: str = "<file>") -> DeltaScaling:
     arm = _arm_config(env_args, path)
     if "OSC" not in str(arm.get("type", "")).upper() or "POSE" not in str(arm.get("type", "")).upper():
-        raise DatasetError(f"{path}: data/env_args: controller type {arm.get('type')!r} is not OSC_POSE; only OSC pose deltas can be converted")
+        raise DatasetError(
+            f"{path}: data/env_args: controller type {arm.get('type')!r} is not OSC_POSE; only OSC pose deltas can be converted"
+        )
     delta = arm.get("control_delta", str(arm.get("input_type", "delta")).lower() == "delta")
     if not delta:
         raise DatasetError(f"{path}: data/env_args: the controller already takes absolute poses; nothing to convert")
-    fields = {k: _six(arm.get(k), d) for k, d in (("input_min", -1.0), ("input_max", 1.0), ("output_min", -0.05), ("output_max", 0.05))}
+    fields = {
+        k: _six(arm.get(k), d)
+        for k, d in (("input_min", -1.0), ("input_max", 1.0), ("output_min", -0.05), ("output_max", 0.05))
+    }
     bad = [k for k, v in fields.items() if v is None]
     if bad:
         raise DatasetError(f"{path}: data/env_args: controller {', '.join(bad)} must be a number or 6 numbers")
     # robosuite 1.4 deltas are in the world frame; 1.5 has input_ref_frame (default base)
     base_frame = "control_delta" not in arm and str(arm.get("input_ref_frame", "base")).lower() == "base"
-    return DeltaScaling(fields["input_min"], fields["input_max"], fields["output_min"], fields["output_max"], base_frame)
+    return DeltaScaling(
+        fields["input_min"], fields["input_max"], fields["output_min"], fields["output_max"], base_frame
+    )
 
 
 def absolute_env_args(env_args: dict[str, Any], path: str = "<file>") -> dict[str, Any]:
@@ -119,14 +126,20 @@ class StateReplayer:
         self.sim = self.env.robosuite_env.sim
         robot = self.env.robosuite_env.robots[0]
         self.site = robot.eef_site_id["right"]
-        self.hand = self.sim.model.body_name2id(robot.robot_model.eef_name["right"] if isinstance(robot.robot_model.eef_name, dict) else robot.robot_model.eef_name)
+        self.hand = self.sim.model.body_name2id(
+            robot.robot_model.eef_name["right"]
+            if isinstance(robot.robot_model.eef_name, dict)
+            else robot.robot_model.eef_name
+        )
         self.base = self.sim.model.body_name2id(robot.robot_model.root_body)
         # the grip-site pose depends only on the robot's joints, which robosuite puts first in qpos
         # (arm, then gripper): only those entries of a state are used, so a file recorded in a model
         # whose objects differ from ours (robosuite 1.4, MimicGen's own assets) still converts
         joints = [*robot._ref_joint_pos_indexes, *robot._ref_gripper_joint_pos_indexes["right"]]
         if list(joints) != list(range(len(joints))):
-            raise DatasetError(f"{path}: the robot's joints are not the first entries of qpos ({joints}); cannot replay states")
+            raise DatasetError(
+                f"{path}: the robot's joints are not the first entries of qpos ({joints}); cannot replay states"
+            )
         self.n_robot_qpos = len(joints)
         self.sim.forward()
         hand_rot = np.array(self.sim.data.body_xmat[self.hand]).reshape(3, 3)
@@ -149,7 +162,9 @@ class StateReplayer:
         self.env.close()
 
 
-def delta_to_absolute(actions: np.ndarray, states: np.ndarray, scaling: DeltaScaling, replayer: StateReplayer) -> np.ndarray:
+def delta_to_absolute(
+    actions: np.ndarray, states: np.ndarray, scaling: DeltaScaling, replayer: StateReplayer
+) -> np.ndarray:
     """(T, 7) delta actions + (T, S) states -> (T, 10) absolute actions [pos, R[:,0], R[:,1], gripper]."""
     scaled = scaling.scale(actions[:, :6])
     out = np.empty((len(actions), 10))
@@ -171,7 +186,9 @@ class ConversionSummary:
     seconds: float
 
     def __str__(self) -> str:
-        return f"{self.path}: {self.demos} demos, {self.steps} steps converted to absolute actions in {self.seconds:.1f} s"
+        return (
+            f"{self.path}: {self.demos} demos, {self.steps} steps converted to absolute actions in {self.seconds:.1f} s"
+        )
 
 
 def _site_quats(hand_quats: np.ndarray, hand_to_site: np.ndarray) -> np.ndarray:
@@ -226,7 +243,9 @@ def convert_to_absolute(src: str | os.PathLike, dst: str | os.PathLike, progress
     return ConversionSummary(str(dst), len(demos), steps, time.perf_counter() - start)
 
 
-def _convert_demo(demo: h5py.Group, data: h5py.Group, name: str, scaling: DeltaScaling, replayer: StateReplayer, path: str) -> int:
+def _convert_demo(
+    demo: h5py.Group, data: h5py.Group, name: str, scaling: DeltaScaling, replayer: StateReplayer, path: str
+) -> int:
     for key in ("actions", "states"):
         if key not in demo:
             raise DatasetError(f"{path}: data/{name}/{key}: missing key (states are needed to replay the deltas)")
@@ -263,4 +282,3 @@ def _convert_demo(demo: h5py.Group, data: h5py.Group, name: str, scaling: DeltaS
     out.create_dataset("actions_10d", data=absolute)
     out.attrs["num_samples"] = int(actions.shape[0])
     return int(actions.shape[0])
-

@@ -196,7 +196,9 @@ class SimEnv:
         if not self.scene_size:
             raise ConfigError("this environment was built without a scene view (scene_size=0)")
         size = self.scene_size
-        return np.ascontiguousarray(self.env.sim.render(camera_name=SCENE_CAMERA, width=size, height=size, depth=False)[::-1])
+        return np.ascontiguousarray(
+            self.env.sim.render(camera_name=SCENE_CAMERA, width=size, height=size, depth=False)[::-1]
+        )
 
     def eef_pose(self) -> tuple[np.ndarray, np.ndarray]:
         """Current grip-site position (3,) and rotation matrix (3, 3) in the world."""
@@ -248,7 +250,9 @@ class SimEnv:
         self.close()
 
 
-def robosuite_kwargs(task: str, image_size: int = 84, horizon: int | None = None, render: bool = True) -> dict[str, Any]:
+def robosuite_kwargs(
+    task: str, image_size: int = 84, horizon: int | None = None, render: bool = True
+) -> dict[str, Any]:
     """The keyword arguments of ``robosuite.make`` for a task (absolute world-frame OSC, sparse reward,
     no hard resets; episode ends are handled by :class:`SimEnv`)."""
     from isp.sim.tasks import task_spec
@@ -271,7 +275,9 @@ def robosuite_kwargs(task: str, image_size: int = 84, horizon: int | None = None
         **spec.env_kwargs,
     )
     if render:
-        kwargs.update(camera_names=[CAMERA], camera_heights=int(image_size), camera_widths=int(image_size), camera_depths=False)
+        kwargs.update(
+            camera_names=[CAMERA], camera_heights=int(image_size), camera_widths=int(image_size), camera_depths=False
+        )
     return kwargs
 
 

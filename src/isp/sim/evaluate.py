@@ -173,7 +173,10 @@ def evaluate(
         bar = tqdm(total=len(jobs), desc=f"evaluate {task}", unit="ep", dynamic_ncols=True)
     episodes: list[EpisodeResult] = []
     results = ordered_map(
-        _init_worker, (agent_factory, kwargs, None if video_dir is None else str(video_dir)), _run_episode, jobs,
+        _init_worker,
+        (agent_factory, kwargs, None if video_dir is None else str(video_dir)),
+        _run_episode,
+        jobs,
         workers=min(workers, len(jobs)),
     )
     try:

@@ -67,7 +67,10 @@ def _run_seed(seed: int) -> Episode:
     from isp.sim.rollout import record_expert_episode
 
     episode = record_expert_episode(
-        _WORKER["env"], seed, expert=_WORKER["expert"], steps_after_success=_WORKER["steps_after_success"],
+        _WORKER["env"],
+        seed,
+        expert=_WORKER["expert"],
+        steps_after_success=_WORKER["steps_after_success"],
         pushes=_WORKER["pushes"],
     )
     if not episode.success:  # nothing to write: send back a light record
@@ -96,8 +99,16 @@ class GenerationSummary:
         )
 
 
-def _settings(task: str, seed: int, env_kwargs: dict[str, Any], steps_after_success: int, pushes: PushConfig) -> dict[str, Any]:
-    settings = {"task": task, "seed": int(seed), "env_kwargs": env_kwargs, "steps_after_success": int(steps_after_success), "format": 2}
+def _settings(
+    task: str, seed: int, env_kwargs: dict[str, Any], steps_after_success: int, pushes: PushConfig
+) -> dict[str, Any]:
+    settings = {
+        "task": task,
+        "seed": int(seed),
+        "env_kwargs": env_kwargs,
+        "steps_after_success": int(steps_after_success),
+        "format": 2,
+    }
     if pushes.enabled:  # files without pushes keep the settings they always had (and resume)
         settings["pushes"] = pushes.to_dict()
     return settings
@@ -109,7 +120,9 @@ def _open_output(path: Path, settings: dict[str, Any], env_args: dict[str, Any])
         try:
             f = h5py.File(path, "a")
         except OSError as exc:
-            raise DatasetError(f"{path}: exists but cannot be opened as HDF5 ({exc}); remove it or pick another --out") from exc
+            raise DatasetError(
+                f"{path}: exists but cannot be opened as HDF5 ({exc}); remove it or pick another --out"
+            ) from exc
         group = f.get(GENERATION_GROUP)
         if group is None or "data" not in f:
             f.close()
@@ -256,7 +269,9 @@ def generate(
             return summary
         seeds = (s for s in itertools.count(int(seed)) if s not in done and s not in failed)
         bar = _progress(n_demos, n_have, task, progress)
-        results = ordered_map(_init_worker, (env_kwargs, int(steps_after_success), pushes), _run_seed, seeds, workers=workers)
+        results = ordered_map(
+            _init_worker, (env_kwargs, int(steps_after_success), pushes), _run_seed, seeds, workers=workers
+        )
         try:
             for s, episode in results:
                 summary.attempted += 1

@@ -53,7 +53,9 @@ def fixed_windows(n_samples: int, count: int) -> np.ndarray:
 
 
 @torch.no_grad()
-def action_error(policy: Policy, dataset: SequenceDataset, indices: np.ndarray, seed: int = 0, batch_size: int = 64) -> ActionError | None:
+def action_error(
+    policy: Policy, dataset: SequenceDataset, indices: np.ndarray, seed: int = 0, batch_size: int = 64
+) -> ActionError | None:
     """:class:`ActionError` of ``policy`` (in eval mode: central crops) on ``dataset``'s windows ``indices``.
 
     ``dataset`` is an unaugmented :class:`isp.data.dataset.SequenceDataset` (``train=False``;

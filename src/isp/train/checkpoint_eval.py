@@ -22,8 +22,8 @@ import torch
 from isp.data.camera import CameraPipeline
 from isp.errors import CheckpointError, ConfigError
 from isp.policies.agent import Agent, PolicyAgent, SeededAgent, takes_generator
-from isp.policies.frame_rotation import FrameRotatedAgent, in_symmetry_group
 from isp.policies.base import Policy, load_policy, read_checkpoint
+from isp.policies.frame_rotation import FrameRotatedAgent, in_symmetry_group
 
 
 @dataclass(frozen=True)
@@ -131,11 +131,21 @@ def evaluate_agent(
     from isp.sim.evaluate import evaluate
     from isp.sim.tasks import task_spec
 
-    echo(f"[eval] {policy_name} on {task!r}: {episodes} episodes (seeds {seed}..{seed + episodes - 1}), "
-         f"{workers} worker(s) on {device}, {videos} video(s); starting the simulator ...")
+    echo(
+        f"[eval] {policy_name} on {task!r}: {episodes} episodes (seeds {seed}..{seed + episodes - 1}), "
+        f"{workers} worker(s) on {device}, {videos} video(s); starting the simulator ..."
+    )
     start = time.perf_counter()
-    result = evaluate(factory, task, list(range(seed, seed + episodes)), workers=workers, n_videos=videos,
-                      video_dir=video_dir, env_kwargs=env_kwargs, progress=progress)
+    result = evaluate(
+        factory,
+        task,
+        list(range(seed, seed + episodes)),
+        workers=workers,
+        n_videos=videos,
+        video_dir=video_dir,
+        env_kwargs=env_kwargs,
+        progress=progress,
+    )
     lengths = [e.steps for e in result.episodes]
     root = Path(video_root) if video_root is not None else None
     video_paths = [str(Path(v).relative_to(root)) if root is not None else str(v) for v in result.videos]
@@ -150,8 +160,10 @@ def evaluate_agent(
         "videos": video_paths,
         "per_episode": [{"seed": e.seed, "success": e.success, "steps": e.steps} for e in result.episodes],
     }
-    echo(f"[eval] success rate {100 * summary['eval/success_rate']:.1f}% over {summary['episodes']} episodes "
-         f"in {summary['eval/seconds']:.0f} s")
+    echo(
+        f"[eval] success rate {100 * summary['eval/success_rate']:.1f}% over {summary['episodes']} episodes "
+        f"in {summary['eval/seconds']:.0f} s"
+    )
     return summary
 
 
@@ -176,15 +188,19 @@ def evaluate_checkpoint(
     policy = load_policy(checkpoint, expected_policy=expected_policy, map_location=device)
     name = policy.name
     rotation = None if frame_rotation is None else tuple(float(v) for v in np.asarray(frame_rotation).reshape(9))
-    in_group = None if frame_rotation is None else in_symmetry_group(np.asarray(frame_rotation),
-                                                                     policy.symmetry_group().numpy())
+    in_group = (
+        None
+        if frame_rotation is None
+        else in_symmetry_group(np.asarray(frame_rotation), policy.symmetry_group().numpy())
+    )
     if workers <= 1:
         factory: Callable[[], Agent] = LoadedAgentFactory(policy, device, checkpoint_camera(checkpoint), rotation)
     else:
         del policy
         threads = max(1, (os.cpu_count() or 1) // workers) if device == "cpu" else None  # workers share the cores
-        factory = CheckpointAgentFactory(str(checkpoint), device=device, expected_policy=name, threads=threads,
-                                         frame_rotation=rotation)
+        factory = CheckpointAgentFactory(
+            str(checkpoint), device=device, expected_policy=name, threads=threads, frame_rotation=rotation
+        )
     summary = evaluate_agent(factory, name, task, episodes, workers=workers, device=device, **kwargs)
     if rotation is not None:
         summary["frame_rotation"] = list(rotation)

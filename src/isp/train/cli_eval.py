@@ -24,18 +24,24 @@ RESULTS_FILE = "results.json"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--checkpoint", required=True, help="checkpoint directory, or a run directory (its best checkpoint)")
+    parser.add_argument(
+        "--checkpoint", required=True, help="checkpoint directory, or a run directory (its best checkpoint)"
+    )
     parser.add_argument("--task", default=None, help="simulator task (default: the task the checkpoint was trained on)")
     parser.add_argument("--episodes", type=int, default=50, help="number of episodes (default 50)")
     parser.add_argument("--workers", type=int, default=1, help="simulator worker processes (default 1)")
-    parser.add_argument("--video", type=int, default=1, metavar="N", help="record the first N episodes as mp4 (default 1)")
+    parser.add_argument(
+        "--video", type=int, default=1, metavar="N", help="record the first N episodes as mp4 (default 1)"
+    )
     parser.add_argument("--seed", type=int, default=100_000, help="seed of the first episode (default 100000)")
     parser.add_argument("--device", default="cpu", help="torch device of the policy (default cpu)")
     parser.add_argument("--policy", default=None, help="refuse a checkpoint of another policy type")
     parser.add_argument(
-        "--frame-rotation", default=None, metavar="SPEC",
+        "--frame-rotation",
+        default=None,
+        metavar="SPEC",
         help="run with the robot's world frame rotated by SPEC: 'z:90', 'x:30,z:45' (in that order), "
-             "'quat:x,y,z,w' or 'i60:K' (element K of I60); the simulator is untouched",
+        "'quat:x,y,z,w' or 'i60:K' (element K of I60); the simulator is untouched",
     )
     parser.add_argument("--out", default=None, help="results directory")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -48,7 +54,9 @@ def resolve_checkpoint(path: Path, say: Callable[[str], None] = print) -> Path:
         return path
     root = path / "checkpoints"
     if not root.is_dir():
-        raise CheckpointError(f"{path}: neither a checkpoint (config.json + model.safetensors) nor a run directory (checkpoints/)")
+        raise CheckpointError(
+            f"{path}: neither a checkpoint (config.json + model.safetensors) nor a run directory (checkpoints/)"
+        )
     best, unreadable = [], []
     for child in sorted(root.iterdir()):
         if child.is_dir() and child.name.startswith("best-"):
@@ -67,7 +75,9 @@ def resolve_checkpoint(path: Path, say: Callable[[str], None] = print) -> Path:
         raise CheckpointError(f"{path}: the run has no checkpoint yet{why}")
     chosen = max(best, key=lambda b: (b[0], b[1]))[2] if best else root / "latest"
     for child, reason in unreadable:
-        say(f"[eval] warning: skipped the unreadable best checkpoint {child} ({reason}); evaluating {chosen.name} instead")
+        say(
+            f"[eval] warning: skipped the unreadable best checkpoint {child} ({reason}); evaluating {chosen.name} instead"
+        )
     return chosen
 
 
@@ -107,18 +117,32 @@ def run(args: argparse.Namespace) -> int:
         out = checkpoint.parent / f"{checkpoint.name}-eval-{task}-seed{args.seed}-n{args.episodes}{suffix}"
     if (out / RESULTS_FILE).exists():
         raise ConfigError(f"{out} already holds evaluation results; choose another --out")
-    print(f"[eval] checkpoint {checkpoint} ({payload['policy']}, epoch {metadata.get('epoch', '?')}, step {metadata.get('step', '?')})")
+    print(
+        f"[eval] checkpoint {checkpoint} ({payload['policy']}, epoch {metadata.get('epoch', '?')}, step {metadata.get('step', '?')})"
+    )
     summary = evaluate_checkpoint(
-        checkpoint, task=task, episodes=args.episodes, seed=args.seed, workers=args.workers, videos=args.video,
-        video_dir=out / "videos" if args.video else None, device=args.device, env_kwargs=env_kwargs,
-        expected_policy=args.policy, video_root=out, progress=not args.no_progress, frame_rotation=rotation,
+        checkpoint,
+        task=task,
+        episodes=args.episodes,
+        seed=args.seed,
+        workers=args.workers,
+        videos=args.video,
+        video_dir=out / "videos" if args.video else None,
+        device=args.device,
+        env_kwargs=env_kwargs,
+        expected_policy=args.policy,
+        video_root=out,
+        progress=not args.no_progress,
+        frame_rotation=rotation,
     )
     write_results(out / RESULTS_FILE, summary, checkpoint)
     print(json.dumps({k: summary[k] for k in ("task", "episodes", "eval/success_rate", "eval/mean_length", "videos")}))
     if rotation is not None:
-        relation = ("in the policy's symmetry group: an exactly equivariant policy scores as unrotated, up to "
-                    "sampling noise" if summary["frame_rotation_in_symmetry_group"] else
-                    "outside the policy's symmetry group: nothing ties this score to the unrotated one")
+        relation = (
+            "in the policy's symmetry group: an exactly equivariant policy scores as unrotated, up to sampling noise"
+            if summary["frame_rotation_in_symmetry_group"]
+            else "outside the policy's symmetry group: nothing ties this score to the unrotated one"
+        )
         print(f"[eval] frame rotation {args.frame_rotation}: {relation}")
     print(f"[eval] results in {out / RESULTS_FILE}")
     return 0

@@ -101,22 +101,32 @@ def run(args: argparse.Namespace) -> int:
     start = time.perf_counter()
     timings: list[tuple[str, float]] = []
 
-    print(f"[quickstart 1/2] generating {args.demos} scripted-expert demos of {TASK!r} ({IMAGE_SIZE}x{IMAGE_SIZE} "
-          f"eye-in-hand images, the policy sees the centre {CROP}x{CROP}) in {args.workers} worker(s) -> {dataset}", flush=True)
+    print(
+        f"[quickstart 1/2] generating {args.demos} scripted-expert demos of {TASK!r} ({IMAGE_SIZE}x{IMAGE_SIZE} "
+        f"eye-in-hand images, the policy sees the centre {CROP}x{CROP}) in {args.workers} worker(s) -> {dataset}",
+        flush=True,
+    )
     t = time.perf_counter()
     summary = generate(TASK, args.demos, dataset, workers=args.workers, image_size=IMAGE_SIZE)
     timings.append(("demos", time.perf_counter() - t))
     print(f"[quickstart 1/2] {summary.demos} demos ready in {timings[-1][1]:.0f} s", flush=True)
 
-    print(f"[quickstart 2/2] training {POLICY} (preset {PRESET}) for {args.steps} steps (at most {args.minutes:g} min) "
-          f"on {args.device}, then "
-          f"evaluating {args.episodes} episodes -> {run_dir}", flush=True)
+    print(
+        f"[quickstart 2/2] training {POLICY} (preset {PRESET}) for {args.steps} steps (at most {args.minutes:g} min) "
+        f"on {args.device}, then "
+        f"evaluating {args.episodes} episodes -> {run_dir}",
+        flush=True,
+    )
     t = time.perf_counter()
     result = train(config, run_dir)
     timings.append(("train + evaluation", time.perf_counter() - t))
 
     total = time.perf_counter() - start
-    print("[quickstart] done in " + ", ".join(f"{name} {seconds:.0f} s" for name, seconds in timings) + f"; total {total / 60:.1f} min")
+    print(
+        "[quickstart] done in "
+        + ", ".join(f"{name} {seconds:.0f} s" for name, seconds in timings)
+        + f"; total {total / 60:.1f} min"
+    )
     if result.best_success is not None:
         print(f"[quickstart] success rate {100 * result.best_success:.0f}% after {result.step} steps")
     print(f"[quickstart] report: {run_dir / 'report.md'}; checkpoint: {result.checkpoint}")

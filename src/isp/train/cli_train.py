@@ -16,22 +16,30 @@ import dataclasses
 import os
 from pathlib import Path
 
+from isp.data.source import is_lerobot
 from isp.errors import ConfigError
 from isp.policies.base import policy_class, policy_names
 from isp.policies.config import parse_overrides, replace_config
-from isp.data.source import is_lerobot
 from isp.train.config import RunConfig, build_run_config, split_overrides
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--policy", help=f"policy name ({', '.join(policy_names())})")
-    parser.add_argument("--dataset", help="robomimic HDF5 file (e.g. written by `isp generate`) or LeRobot dataset directory")
+    parser.add_argument(
+        "--dataset", help="robomimic HDF5 file (e.g. written by `isp generate`) or LeRobot dataset directory"
+    )
     parser.add_argument("--demos", type=int, default=None, help="use the first N demos (default: all)")
-    parser.add_argument("--preset", default=None, help="policy preset, e.g. 'tiny' for a CPU trial (default: the paper's sizes)")
+    parser.add_argument(
+        "--preset", default=None, help="policy preset, e.g. 'tiny' for a CPU trial (default: the paper's sizes)"
+    )
     parser.add_argument("--out", default=None, help="run directory (default: runs/<policy>-<dataset>-<time>)")
     parser.add_argument("--device", default=None, help="auto (default), cpu, cuda or cuda:N (= train.device)")
-    parser.add_argument("--resume", metavar="RUN_DIR", default=None, help="continue the run in RUN_DIR from its latest checkpoint")
-    parser.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="config overrides, e.g. train.batch_size=32 policy.horizon=16")
+    parser.add_argument(
+        "--resume", metavar="RUN_DIR", default=None, help="continue the run in RUN_DIR from its latest checkpoint"
+    )
+    parser.add_argument(
+        "overrides", nargs="*", metavar="KEY=VALUE", help="config overrides, e.g. train.batch_size=32 policy.horizon=16"
+    )
 
 
 def config_from_args(args: argparse.Namespace) -> tuple[RunConfig, Path, bool]:
@@ -47,8 +55,11 @@ def config_from_args(args: argparse.Namespace) -> tuple[RunConfig, Path, bool]:
     if args.resume is not None:
         run_dir = Path(args.resume)
         saved = read_run_config(run_dir)
-        for flag, value, expected in (("--policy", args.policy, saved.policy), ("--preset", args.preset, saved.preset),
-                                      ("--demos", args.demos, saved.data.n_demos)):
+        for flag, value, expected in (
+            ("--policy", args.policy, saved.policy),
+            ("--preset", args.preset, saved.preset),
+            ("--demos", args.demos, saved.data.n_demos),
+        ):
             if value is not None and value != expected:
                 raise ConfigError(f"--resume {run_dir}: the run was started with {flag} {expected}, not {value}")
         if args.dataset is not None and str(Path(args.dataset).expanduser().resolve()) != str(saved.data.path):

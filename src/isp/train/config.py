@@ -170,7 +170,9 @@ class RunConfig:
     def from_dict(cls, payload: dict[str, Any], source: str = "config") -> RunConfig:
         try:
             if payload.get("format") != RUN_FORMAT:
-                raise ConfigError(f"{source}: run-config format {payload.get('format')!r}, this version reads {RUN_FORMAT}")
+                raise ConfigError(
+                    f"{source}: run-config format {payload.get('format')!r}, this version reads {RUN_FORMAT}"
+                )
             name = payload["policy"]
             policy_cfg = config_from_dict(policy_class(name).config_class, payload["policy_config"])
             data = config_from_dict(DataConfig, payload["data"])
@@ -229,7 +231,9 @@ def split_overrides(overrides: dict[str, str], policy_config_class: type) -> dic
                     hint = f" (the data pipeline takes {key!r} from the policy: use policy.{key})"
                 elif scope == "data" and key in DATA_FROM_CLI:
                     hint = " (use --dataset / --demos / train.seed)"
-                raise ConfigError(f"unknown config key {raw_key!r}{hint}; known {scope} keys: {', '.join(sorted(keys[scope]))}")
+                raise ConfigError(
+                    f"unknown config key {raw_key!r}{hint}; known {scope} keys: {', '.join(sorted(keys[scope]))}"
+                )
         else:
             key = raw_key
             owners = [s for s in SCOPES if key in keys[s]]
@@ -239,7 +243,9 @@ def split_overrides(overrides: dict[str, str], policy_config_class: type) -> dic
                     "(see config.json of a run for all keys; prefix with policy., data. or train.)"
                 )
             if len(owners) > 1:
-                raise ConfigError(f"config key {key!r} is ambiguous: use one of {', '.join(f'{s}.{key}' for s in owners)}")
+                raise ConfigError(
+                    f"config key {key!r} is ambiguous: use one of {', '.join(f'{s}.{key}' for s in owners)}"
+                )
             scope = owners[0]
         if key in routed[scope]:
             raise ConfigError(f"config key {scope}.{key} is given twice")
@@ -262,7 +268,9 @@ def build_run_config(
     data_values: dict[str, Any] = {k: getattr(policy_cfg, k) for k in DATA_FROM_POLICY}
     train = config_from_dict(TrainConfig, {**(train_defaults or {}), **routed["train"]})
     data_values.update(DATA_DEFAULTS)
-    data_values.update(path=str(Path(dataset).expanduser().resolve()), n_demos=n_demos, seed=train.seed, **routed["data"])
+    data_values.update(
+        path=str(Path(dataset).expanduser().resolve()), n_demos=n_demos, seed=train.seed, **routed["data"]
+    )
     if not any(key.startswith("lerobot_") for key in routed["data"]):
         data_values.update(stored_lerobot_mapping(dataset))
     data = config_from_dict(DataConfig, data_values)

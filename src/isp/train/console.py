@@ -34,8 +34,15 @@ class Console:
         """A bar over optimiser steps ``initial`` .. ``total`` (hidden unless ``show`` and rank 0)."""
         from tqdm.auto import tqdm
 
-        self._bar = tqdm(total=total, initial=initial, unit="step", dynamic_ncols=True, desc="train",
-                         disable=not (self.enabled and show), mininterval=1.0 if sys.stderr.isatty() else 30.0)
+        self._bar = tqdm(
+            total=total,
+            initial=initial,
+            unit="step",
+            dynamic_ncols=True,
+            desc="train",
+            disable=not (self.enabled and show),
+            mininterval=1.0 if sys.stderr.isatty() else 30.0,
+        )
 
     def step(self) -> None:
         self._bar.update(1)

@@ -4,8 +4,8 @@ number of steps they are sized to."""
 from __future__ import annotations
 
 import random
-from dataclasses import dataclass
 from collections.abc import Iterable
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -87,7 +87,9 @@ class Learner:
             self.ema.load_state_dict(state["ema"])
 
 
-def make_optimizer(params: Iterable[nn.Parameter], lr: float, betas: tuple[float, float], weight_decay: float) -> torch.optim.AdamW:
+def make_optimizer(
+    params: Iterable[nn.Parameter], lr: float, betas: tuple[float, float], weight_decay: float
+) -> torch.optim.AdamW:
     """AdamW with the multi-tensor (foreach) update: one kernel per update term for all parameters
     instead of one per parameter, the same arithmetic (bit-identical weights on the CPU; 3 ms less a
     step for the 130 tensors of a ``cpu`` preset on 2 cores)."""
@@ -113,7 +115,9 @@ def build_learner(config: RunConfig, data: RunData, device: torch.device, total_
     optimizer = make_optimizer(policy.parameters(), tc.lr, tuple(tc.betas), tc.weight_decay)
     _check_sample(policy, data, config)
     try:
-        scheduler = get_scheduler(tc.lr_scheduler, optimizer=optimizer, num_warmup_steps=tc.lr_warmup_steps, num_training_steps=total_steps)
+        scheduler = get_scheduler(
+            tc.lr_scheduler, optimizer=optimizer, num_warmup_steps=tc.lr_warmup_steps, num_training_steps=total_steps
+        )
     except (ValueError, KeyError) as exc:
         raise ConfigError(f"train.lr_scheduler {tc.lr_scheduler!r}: {exc}") from None
     return Learner(policy, ema, optimizer, scheduler)

@@ -41,7 +41,9 @@ def read_metrics(run_dir: Path) -> list[dict[str, Any]]:
         except json.JSONDecodeError as exc:
             if index == len(lines) - 1:
                 continue
-            raise ISPError(f"{path}: line {number} is not a JSON record ({exc.msg}); only the last line may be torn") from None
+            raise ISPError(
+                f"{path}: line {number} is not a JSON record ({exc.msg}); only the last line may be torn"
+            ) from None
     return records
 
 
@@ -54,8 +56,14 @@ def truncate_metrics(run_dir: Path, step: int, epoch: int) -> None:
 class MetricsLogger:
     """Appends to ``metrics.jsonl`` and mirrors scalars to TensorBoard (and W&B when asked)."""
 
-    def __init__(self, run_dir: Path, resume_step: int | None = None, wandb: bool = False, run_name: str | None = None,
-                 config: dict[str, Any] | None = None):
+    def __init__(
+        self,
+        run_dir: Path,
+        resume_step: int | None = None,
+        wandb: bool = False,
+        run_name: str | None = None,
+        config: dict[str, Any] | None = None,
+    ):
         from torch.utils.tensorboard import SummaryWriter
 
         self.run_dir = Path(run_dir)
@@ -67,8 +75,13 @@ class MetricsLogger:
                 import wandb as wandb_module
             except ImportError:
                 raise ConfigError("train.wandb=true needs the wandb package: pip install 'isp[wandb]'") from None
-            self._wandb = wandb_module.init(project=os.environ.get("WANDB_PROJECT", "isp"), name=run_name,
-                                            config=config, dir=str(self.run_dir), resume="allow")
+            self._wandb = wandb_module.init(
+                project=os.environ.get("WANDB_PROJECT", "isp"),
+                name=run_name,
+                config=config,
+                dir=str(self.run_dir),
+                resume="allow",
+            )
 
     def log(self, kind: str, step: int, epoch: int, time: float, values: dict[str, Any]) -> None:
         record = {"kind": kind, "step": step, "epoch": epoch, "time": round(time, 3), **values}

@@ -26,8 +26,8 @@ from isp.train import distributed as dist_utils
 from isp.train.action_error import action_error, fixed_windows
 from isp.train.config import RunConfig, TrainConfig, resolve_action_error_every, resolve_rollout_every
 from isp.train.learner import Learner, seed_everything
-from isp.train.rundir import CHECKPOINTS
 from isp.train.run_data import RunData, dataset_env_name, make_val_loader, to_device
+from isp.train.rundir import CHECKPOINTS
 from isp.train.state import preserved_rng
 
 if TYPE_CHECKING:
@@ -57,7 +57,9 @@ class Rollouts:
     every: int
 
 
-def plan_rollouts(train: TrainConfig, data_path: str | os.PathLike, n_demos: int, say: Callable[[str], None]) -> Rollouts:
+def plan_rollouts(
+    train: TrainConfig, data_path: str | os.PathLike, n_demos: int, say: Callable[[str], None]
+) -> Rollouts:
     """The rollouts of a run: ``train.eval_task`` (checked even when rollouts are off) or the task of
     the dataset's environment, with the dataset's camera and image size when it was recorded there."""
     from isp.train.checkpoint_eval import eval_env_kwargs
@@ -90,7 +92,9 @@ def _rollout_task(train: TrainConfig, env_name: str | None, say: Callable[[str],
         except ConfigError:
             if train.rollout_every:
                 raise
-            say(f"[train] no simulator task for the dataset's environment {env_name!r}: rollouts off (set train.eval_task)")
+            say(
+                f"[train] no simulator task for the dataset's environment {env_name!r}: rollouts off (set train.eval_task)"
+            )
             return None
     return None if train.rollout_every == 0 or train.n_eval_episodes == 0 else task
 
@@ -159,7 +163,9 @@ class PeriodicEval:
             record, counts = {}, {}
             with preserved_rng():
                 for prefix, dataset, indices in self._error_windows:
-                    error = action_error(self.learner.deploy_policy, dataset, indices, seed=self.config.train.seed, batch_size=self.batch)
+                    error = action_error(
+                        self.learner.deploy_policy, dataset, indices, seed=self.config.train.seed, batch_size=self.batch
+                    )
                     if error is not None:
                         record.update(error.as_record(prefix))
                         counts[prefix] = error.n_windows
@@ -180,9 +186,16 @@ class PeriodicEval:
 
             tc = self.config.train
             common: dict[str, Any] = {
-                "task": self.rollouts.task, "episodes": tc.n_eval_episodes, "seed": tc.eval_seed, "workers": tc.eval_workers,
-                "videos": tc.eval_videos, "video_dir": self.run_dir / "videos" / f"epoch{epoch_label:05d}",
-                "device": str(self.device), "env_kwargs": self.rollouts.env, "echo": self.say, "video_root": self.run_dir,
+                "task": self.rollouts.task,
+                "episodes": tc.n_eval_episodes,
+                "seed": tc.eval_seed,
+                "workers": tc.eval_workers,
+                "videos": tc.eval_videos,
+                "video_dir": self.run_dir / "videos" / f"epoch{epoch_label:05d}",
+                "device": str(self.device),
+                "env_kwargs": self.rollouts.env,
+                "echo": self.say,
+                "video_root": self.run_dir,
                 "progress": False,
             }
             deploy = self.learner.deploy_policy

@@ -90,15 +90,31 @@ def card_facts(run_dir: Path, checkpoint: Path, evaluation: dict[str, Any]) -> d
         "preset": config.get("preset"),
         "task": task,
         "parameters": None,  # filled in by export_pretrained from the loaded policy
-        "data": {"file": dataset.name, "demos": len(seeds), "generator_seeds": seed_ranges(seeds),
-                 "camera": metadata.get("camera"), "image_size": env.get("image_size")},
-        "training": {"step": metadata["step"], "epoch": metadata["epoch"], "batch_size": train["batch_size"],
-                     "lr": train["lr"], "lr_scheduler": train["lr_scheduler"], "seed": train["seed"],
-                     "ema": metadata.get("ema"),
-                     "wall_min": round(max((r["time"] for r in trained), default=0.0) / 60, 1),
-                     "device": train["device"], "hardware": cpu_name()},
-        "success": {"rate": evaluation["eval/success_rate"], "episodes": len(episodes),
-                    "episode_seeds": seed_ranges(episodes), "horizon": evaluation["horizon"]},
+        "data": {
+            "file": dataset.name,
+            "demos": len(seeds),
+            "generator_seeds": seed_ranges(seeds),
+            "camera": metadata.get("camera"),
+            "image_size": env.get("image_size"),
+        },
+        "training": {
+            "step": metadata["step"],
+            "epoch": metadata["epoch"],
+            "batch_size": train["batch_size"],
+            "lr": train["lr"],
+            "lr_scheduler": train["lr_scheduler"],
+            "seed": train["seed"],
+            "ema": metadata.get("ema"),
+            "wall_min": round(max((r["time"] for r in trained), default=0.0) / 60, 1),
+            "device": train["device"],
+            "hardware": cpu_name(),
+        },
+        "success": {
+            "rate": evaluation["eval/success_rate"],
+            "episodes": len(episodes),
+            "episode_seeds": seed_ranges(episodes),
+            "horizon": evaluation["horizon"],
+        },
         "sha256": None,
     }
 
@@ -109,20 +125,20 @@ def model_card(facts: dict[str, Any], name: str) -> str:
     view = ", ".join(f"{k} {v}" for k, v in camera.items() if k in ("crop", "resize") and v) or "the whole frame"
     return f"""# {name}
 
-{facts['policy']} (preset `{facts['preset']}`, {facts['parameters']:,} parameters) trained on `{facts['task']}`.
+{facts["policy"]} (preset `{facts["preset"]}`, {facts["parameters"]:,} parameters) trained on `{facts["task"]}`.
 
-- **Data**: {d['demos']} scripted-expert demos (`isp generate`, seeds {d['generator_seeds']}), {d['image_size']} px
+- **Data**: {d["demos"]} scripted-expert demos (`isp generate`, seeds {d["generator_seeds"]}), {d["image_size"]} px
   eye-in-hand images; the policy sees {view}.
-- **Training**: {t['step']:,} steps ({t['epoch']} epochs) at batch {t['batch_size']}, lr {t['lr']:g} ({t['lr_scheduler']}),
-  training seed {t['seed']}, EMA weights: {t['wall_min']} min on {t['device']} ({t['hardware']}).
-- **Success**: {100 * s['rate']:.0f}% over {s['episodes']} episodes (seeds {s['episode_seeds']}, {s['horizon']} steps each), none of
+- **Training**: {t["step"]:,} steps ({t["epoch"]} epochs) at batch {t["batch_size"]}, lr {t["lr"]:g} ({t["lr_scheduler"]}),
+  training seed {t["seed"]}, EMA weights: {t["wall_min"]} min on {t["device"]} ({t["hardware"]}).
+- **Success**: {100 * s["rate"]:.0f}% over {s["episodes"]} episodes (seeds {s["episode_seeds"]}, {s["horizon"]} steps each), none of
   them seen in training.
-- `model.safetensors` sha256 `{facts['sha256']}`.
+- `model.safetensors` sha256 `{facts["sha256"]}`.
 
 Evaluate it, and write a video of its first episode (wrist view and scene camera):
 
 ```
-isp eval --checkpoint pretrained/{name} --episodes {s['episodes']} --workers 2 --video 1 --out runs/eval-{name}
+isp eval --checkpoint pretrained/{name} --episodes {s["episodes"]} --workers 2 --video 1 --out runs/eval-{name}
 ```
 """
 
@@ -136,12 +152,18 @@ def run_evaluation(run_dir: Path, checkpoint: Path) -> dict[str, Any]:
     step = read_checkpoint(checkpoint).get("metadata", {}).get("step")
     evals = [r for r in read_metrics(run_dir) if r.get("kind") == "eval" and r.get("step") == step]
     if not evals:
-        raise ConfigError(f"{run_dir}: no evaluation at step {step}, the step of {checkpoint}; give an `isp eval` results file")
+        raise ConfigError(
+            f"{run_dir}: no evaluation at step {step}, the step of {checkpoint}; give an `isp eval` results file"
+        )
     return {**evals[-1], "checkpoint": str(checkpoint)}
 
 
-def export_pretrained(run_dir: str | os.PathLike, evaluation_file: str | os.PathLike | None, out: str | os.PathLike,
-                      checkpoint: str | os.PathLike | None = None) -> Path:
+def export_pretrained(
+    run_dir: str | os.PathLike,
+    evaluation_file: str | os.PathLike | None,
+    out: str | os.PathLike,
+    checkpoint: str | os.PathLike | None = None,
+) -> Path:
     """Write ``out`` (see the module docstring) from ``checkpoint`` of ``run_dir`` (default: the one
     ``evaluation_file`` evaluated), with the success measured by ``evaluation_file`` (None: the run's
     own evaluation at the checkpoint's step, see :func:`run_evaluation`); replaces ``out`` only once
@@ -178,9 +200,12 @@ def export_pretrained(run_dir: str | os.PathLike, evaluation_file: str | os.Path
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m isp.train.pretrained", description=__doc__.split("\n\n")[0])
     parser.add_argument("run_dir", help="the training run the checkpoint belongs to")
-    parser.add_argument("--eval", default=None,
-                        help="an `isp eval` results.json of the checkpoint on held-out seeds (default: the run's own "
-                             "evaluation at the checkpoint's step)")
+    parser.add_argument(
+        "--eval",
+        default=None,
+        help="an `isp eval` results.json of the checkpoint on held-out seeds (default: the run's own "
+        "evaluation at the checkpoint's step)",
+    )
     parser.add_argument("--out", required=True, help="pretrained/<task>-<policy>")
     parser.add_argument("--checkpoint", default=None, help="default: the checkpoint the evaluation names")
     args = parser.parse_args(argv)

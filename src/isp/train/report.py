@@ -60,7 +60,11 @@ def _plot_action_error(errors: list[dict[str, Any]], path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    panels = (("pos_err_mm", "position error (mm)"), ("rot_err_deg", "rotation error (deg)"), ("gripper_acc", "gripper accuracy"))
+    panels = (
+        ("pos_err_mm", "position error (mm)"),
+        ("rot_err_deg", "rotation error (deg)"),
+        ("gripper_acc", "gripper accuracy"),
+    )
     fig, axes = plt.subplots(len(panels), 1, sharex=True, figsize=(6.4, 6.4), dpi=110)
     for ax, (key, label) in zip(axes, panels):
         for prefix, name, colour in ERROR_SPLITS:
@@ -83,16 +87,20 @@ def _action_error_lines(last: dict[str, Any]) -> list[str]:
     lines = [
         "## Open-loop action error",
         "",
-        (f"Sampled action chunks against the recorded ones on fixed windows (no augmentation), "
-         f"latest after epoch {last['epoch'] + 1} (step {last['step']}):"),
+        (
+            f"Sampled action chunks against the recorded ones on fixed windows (no augmentation), "
+            f"latest after epoch {last['epoch'] + 1} (step {last['step']}):"
+        ),
         "",
         "| windows | position error | rotation error | gripper accuracy |",
         "|---|---|---|---|",
     ]
     for prefix, name, _ in ERROR_SPLITS:
         if f"{prefix}/pos_err_mm" in last:
-            lines.append(f"| {name} ({last['windows'][prefix]}) | {last[f'{prefix}/pos_err_mm']:.1f} mm | {last[f'{prefix}/rot_err_deg']:.1f}° "
-                         f"| {100 * last[f'{prefix}/gripper_acc']:.1f}% |")
+            lines.append(
+                f"| {name} ({last['windows'][prefix]}) | {last[f'{prefix}/pos_err_mm']:.1f} mm | {last[f'{prefix}/rot_err_deg']:.1f}° "
+                f"| {100 * last[f'{prefix}/gripper_acc']:.1f}% |"
+            )
     return [*lines, ""]
 
 
@@ -105,7 +113,9 @@ def _plot_success(evals: list[dict[str, Any]], path: Path) -> bool:
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(6.4, 3.2), dpi=110)
-    ax.plot([r["epoch"] + 1 for r in evals], [100 * r["eval/success_rate"] for r in evals], marker="o", color="tab:green")
+    ax.plot(
+        [r["epoch"] + 1 for r in evals], [100 * r["eval/success_rate"] for r in evals], marker="o", color="tab:green"
+    )
     ax.set_xlabel("epoch")
     ax.set_ylabel("success rate (%)")
     ax.set_ylim(-3, 103)
@@ -131,7 +141,10 @@ def write_report(run_dir: str | Path, status: str = "running", extra: dict[str, 
     errors = [r for r in records if r["kind"] == "action_error"]
     train = config["train"]
     data = config["data"]
-    lines = [f"# Training report: {config['policy']}" + (f" (preset {config['preset']})" if config.get("preset") else ""), ""]
+    lines = [
+        f"# Training report: {config['policy']}" + (f" (preset {config['preset']})" if config.get("preset") else ""),
+        "",
+    ]
     info = extra or {}
     rows = [
         ("status", status + (f" ({info['stopped']})" if info.get("stopped") else "")),
@@ -140,7 +153,10 @@ def write_report(run_dir: str | Path, status: str = "running", extra: dict[str, 
         ("training windows / validation windows", info.get("dataset_sizes")),
         ("epochs done", f"{epochs[-1]['epoch'] + 1} of {info.get('epochs', '?')}" if epochs else "0"),
         ("optimiser steps", str(epochs[-1]["step"]) if epochs else "0"),
-        ("global batch", f"{train['batch_size']}" + (f" ({info['world_size']} processes)" if info.get("world_size", 1) > 1 else "")),
+        (
+            "global batch",
+            f"{train['batch_size']}" + (f" ({info['world_size']} processes)" if info.get("world_size", 1) > 1 else ""),
+        ),
         ("device", info.get("device")),
         ("wall time", format_duration(info["wall_time_s"]) if "wall_time_s" in info else None),
         ("seed", str(train["seed"])),
@@ -163,8 +179,10 @@ def write_report(run_dir: str | Path, status: str = "running", extra: dict[str, 
     if evals:
         best = max(evals, key=lambda r: (r["eval/success_rate"], -r["epoch"]))
         lines += [
-            (f"Best success rate {100 * best['eval/success_rate']:.1f}% at epoch {best['epoch'] + 1} "
-             f"(task `{best['task']}`, {best['episodes']} episodes, seeds from {best['seed']})."),
+            (
+                f"Best success rate {100 * best['eval/success_rate']:.1f}% at epoch {best['epoch'] + 1} "
+                f"(task `{best['task']}`, {best['episodes']} episodes, seeds from {best['seed']})."
+            ),
             "",
             "| epoch | step | success | episodes | mean episode length | videos |",
             "|---|---|---|---|---|---|",
@@ -172,20 +190,35 @@ def write_report(run_dir: str | Path, status: str = "running", extra: dict[str, 
         for r in evals:
             videos = ", ".join(f"[{Path(v).name}]({v})" for v in r.get("videos", [])) or "-"
             length = f"{r['eval/mean_length']:.0f}" if r.get("eval/mean_length") is not None else "-"
-            lines.append(f"| {r['epoch'] + 1} | {r['step']} | {100 * r['eval/success_rate']:.1f}% | {r['episodes']} | {length} | {videos} |")
+            lines.append(
+                f"| {r['epoch'] + 1} | {r['step']} | {100 * r['eval/success_rate']:.1f}% | {r['episodes']} | {length} | {videos} |"
+            )
         lines.append("")
         if _plot_success(evals, run_dir / SUCCESS_PLOT):
             lines += [f"![success rate]({SUCCESS_PLOT})", ""]
     else:
-        lines += ["No simulator evaluation yet" + (" (rollouts are off: train.rollout_every=0 or no evaluation task)." if train.get("rollout_every") == 0 else "."), ""]
+        lines += [
+            "No simulator evaluation yet"
+            + (
+                " (rollouts are off: train.rollout_every=0 or no evaluation task)."
+                if train.get("rollout_every") == 0
+                else "."
+            ),
+            "",
+        ]
     ckpt_root = run_dir / "checkpoints"
     if ckpt_root.is_dir():
         lines += ["## Checkpoints", ""]
         for child in sorted(ckpt_root.iterdir()):
             if child.is_dir() and not child.name.startswith("."):
-                lines.append(f"- `checkpoints/{child.name}/` (load with `isp.load_policy`, evaluate with `isp eval --checkpoint`)")
+                lines.append(
+                    f"- `checkpoints/{child.name}/` (load with `isp.load_policy`, evaluate with `isp eval --checkpoint`)"
+                )
         lines.append("")
-    lines += ["Full configuration: `config.json`; every logged value: `metrics.jsonl`; TensorBoard: `tensorboard/`.", ""]
+    lines += [
+        "Full configuration: `config.json`; every logged value: `metrics.jsonl`; TensorBoard: `tensorboard/`.",
+        "",
+    ]
     path = run_dir / REPORT_FILE
     atomic_write_text(path, "\n".join(lines))
     return path

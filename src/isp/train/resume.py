@@ -89,11 +89,15 @@ def restore_latest(
         raise CheckpointError(f"{ckpt}: holds a {held!r} policy but the run trains {policy_name!r}")
     state = load_state(ckpt, map_location=device)
     if state.get("finished"):
-        raise CheckpointError(f"{run_dir}: the run has finished ({state['epoch']} epochs, {state['step']} steps); nothing to resume")
+        raise CheckpointError(
+            f"{run_dir}: the run has finished ({state['epoch']} epochs, {state['step']} steps); nothing to resume"
+        )
     try:
         learner.load_state_dict(state)
     except (KeyError, RuntimeError, ValueError) as exc:
-        raise CheckpointError(f"{ckpt}: training state does not fit this run ({type(exc).__name__}: {str(exc).splitlines()[0]})") from None
+        raise CheckpointError(
+            f"{ckpt}: training state does not fit this run ({type(exc).__name__}: {str(exc).splitlines()[0]})"
+        ) from None
     counters = Counters(int(state["step"]), int(state["epoch"]), float(state["elapsed_s"]))
     best = TopK(run_dir / CHECKPOINTS, top_k, state["top_k"])
     best.entries = [e for e in best.entries if (best.root / e.name).is_dir()]
@@ -125,7 +129,9 @@ def check_replicas(policy: Policy, ctx: dist_utils.DistContext, step: int) -> No
     gathered = [torch.empty_like(mine) for _ in range(ctx.world_size)]
     dist.all_gather(gathered, mine)
     if any(not torch.equal(g, gathered[0]) for g in gathered):
-        raise RuntimeError(f"data-parallel replicas diverged at step {step}: weight checksums {[g.tolist() for g in gathered]}")
+        raise RuntimeError(
+            f"data-parallel replicas diverged at step {step}: weight checksums {[g.tolist() for g in gathered]}"
+        )
 
 
 def gather_rng_states(ctx: dist_utils.DistContext) -> list[dict[str, Any]]:

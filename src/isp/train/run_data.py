@@ -83,7 +83,9 @@ def resolve_num_workers(num_workers: int | None, cores: int | None = None) -> in
     return max(0, min(4, cores - 1))
 
 
-def make_train_loader(dataset: Dataset, batch: int, train: TrainConfig, ctx: dist_utils.DistContext, device: torch.device) -> DataLoader:
+def make_train_loader(
+    dataset: Dataset, batch: int, train: TrainConfig, ctx: dist_utils.DistContext, device: torch.device
+) -> DataLoader:
     """Batches that depend on (seed, epoch) only (``loader.set_epoch``), split over processes.
 
     Each process takes every W-th index of one shared per-epoch permutation, so a global batch
@@ -94,12 +96,18 @@ def make_train_loader(dataset: Dataset, batch: int, train: TrainConfig, ctx: dis
 
     sampler = DistributedSampler(dataset, num_replicas=ctx.world_size, rank=ctx.rank, shuffle=True, seed=train.seed)
     return make_dataloader(
-        dataset, batch_size=batch, sampler=sampler, num_workers=resolve_num_workers(train.num_workers),
-        seed=train.seed, pin_memory=device.type == "cuda",
+        dataset,
+        batch_size=batch,
+        sampler=sampler,
+        num_workers=resolve_num_workers(train.num_workers),
+        seed=train.seed,
+        pin_memory=device.type == "cuda",
     )
 
 
-def make_val_loader(dataset: SequenceDataset | None, batch: int, train: TrainConfig, ctx: dist_utils.DistContext) -> DataLoader | None:
+def make_val_loader(
+    dataset: SequenceDataset | None, batch: int, train: TrainConfig, ctx: dist_utils.DistContext
+) -> DataLoader | None:
     """This process's share of the validation windows (every W-th); None without windows or with
     ``train.val_every = 0``."""
     if dataset is None or len(dataset) == 0 or train.val_every == 0:

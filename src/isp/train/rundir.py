@@ -56,7 +56,9 @@ def check_new_run_dir(run_dir: Path, config: RunConfig) -> None:
         if diffs:
             shown = "; ".join(diffs[:4]) + (f"; ... ({len(diffs)} differences)" if len(diffs) > 4 else "")
             raise ConfigError(f"{run_dir} already holds a different run ({shown}); choose another --out")
-        raise ConfigError(f"{run_dir} already holds this run; continue it with --resume {run_dir} or choose another --out")
+        raise ConfigError(
+            f"{run_dir} already holds this run; continue it with --resume {run_dir} or choose another --out"
+        )
     if run_dir.exists() and (not run_dir.is_dir() or any(run_dir.iterdir())):
         raise ConfigError(f"{run_dir} exists and is not an empty directory (and holds no run); choose another --out")
 
@@ -86,5 +88,7 @@ def resume_config(run_dir: Path, overrides: RunConfig | None = None) -> RunConfi
 def latest_checkpoint(run_dir: Path) -> Path:
     path = Path(run_dir) / CHECKPOINTS / LATEST
     if not path.is_dir():
-        raise CheckpointError(f"{run_dir}: no {CHECKPOINTS}/{LATEST}/ checkpoint to resume from (the run was stopped before its first checkpoint: delete {run_dir} to start it again)")
+        raise CheckpointError(
+            f"{run_dir}: no {CHECKPOINTS}/{LATEST}/ checkpoint to resume from (the run was stopped before its first checkpoint: delete {run_dir} to start it again)"
+        )
     return path

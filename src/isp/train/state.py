@@ -88,8 +88,13 @@ def rng_state() -> dict[str, Any]:
     py_state = random.getstate()
     state: dict[str, Any] = {
         "torch": torch.get_rng_state(),
-        "numpy": {"name": np_state[0], "keys": torch.from_numpy(np_state[1].astype(np.int64)), "pos": int(np_state[2]),
-                  "has_gauss": int(np_state[3]), "cached_gaussian": float(np_state[4])},
+        "numpy": {
+            "name": np_state[0],
+            "keys": torch.from_numpy(np_state[1].astype(np.int64)),
+            "pos": int(np_state[2]),
+            "has_gauss": int(np_state[3]),
+            "cached_gaussian": float(np_state[4]),
+        },
         "python": {"version": py_state[0], "internal": list(py_state[1]), "gauss_next": py_state[2]},
     }
     if torch.cuda.is_available() and torch.cuda.is_initialized():
@@ -101,7 +106,9 @@ def set_rng_state(state: dict[str, Any]) -> None:
     """Restore what :func:`rng_state` captured (CUDA states only where CUDA is in use)."""
     torch.set_rng_state(state["torch"].to(torch.uint8))
     n = state["numpy"]
-    np.random.set_state((n["name"], n["keys"].numpy().astype(np.uint32), n["pos"], n["has_gauss"], n["cached_gaussian"]))
+    np.random.set_state(
+        (n["name"], n["keys"].numpy().astype(np.uint32), n["pos"], n["has_gauss"], n["cached_gaussian"])
+    )
     p = state["python"]
     random.setstate((p["version"], tuple(p["internal"]), p["gauss_next"]))
     if "cuda" in state and torch.cuda.is_available():
@@ -145,7 +152,9 @@ def load_state(directory: str | Path, map_location: str | torch.device = "cpu") 
         payload = json.loads(json_path.read_text())
         skeleton = payload["state"]
         if payload.get("format") != STATE_FORMAT:
-            raise CheckpointError(f"{json_path}: training-state format {payload.get('format')!r}, this version reads {STATE_FORMAT}")
+            raise CheckpointError(
+                f"{json_path}: training-state format {payload.get('format')!r}, this version reads {STATE_FORMAT}"
+            )
     except (json.JSONDecodeError, UnicodeDecodeError, KeyError, TypeError) as exc:
         raise CheckpointError(f"{json_path}: corrupted training state ({type(exc).__name__}: {exc})") from None
     try:

@@ -44,9 +44,10 @@ import os
 import shutil
 import socket
 import time
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Iterator
+from typing import Any
 
 from isp.atomic import atomic_write_text, read_json
 from isp.errors import CheckpointError, ConfigError, ISPError
@@ -118,7 +119,7 @@ class StudySpec:
         return dataclasses.asdict(self)
 
     @classmethod
-    def from_dict(cls, payload: dict[str, Any]) -> "StudySpec":
+    def from_dict(cls, payload: dict[str, Any]) -> StudySpec:
         """The spec of a ``study.json``-style dict; keys starting with ``_`` (comments) are ignored."""
         payload = {k: v for k, v in payload.items() if not k.startswith("_")}
         known = {f.name for f in dataclasses.fields(cls)}
@@ -128,7 +129,7 @@ class StudySpec:
         values = {k: tuple(v) if isinstance(v, list) else v for k, v in payload.items()}
         return cls(**values)
 
-    def differences(self, other: "StudySpec") -> list[str]:
+    def differences(self, other: StudySpec) -> list[str]:
         mine, theirs = self.to_dict(), other.to_dict()
         return [f"{k}: {mine[k]!r} -> {theirs[k]!r}" for k in mine if k not in RUNTIME_FIELDS and mine[k] != theirs[k]]
 
@@ -184,8 +185,10 @@ def select_cells(grid: list[Cell], patterns: tuple[str, ...]) -> list[Cell]:
         return grid
     for pattern in patterns:
         if not any(fnmatch.fnmatchcase(cell.name, pattern) for cell in grid):
-            raise ConfigError(f"--only {pattern!r} matches none of the study's {len(grid)} cells "
-                              f"(they are named like {grid[0].name!r})")
+            raise ConfigError(
+                f"--only {pattern!r} matches none of the study's {len(grid)} cells "
+                f"(they are named like {grid[0].name!r})"
+            )
     return [cell for cell in grid if any(fnmatch.fnmatchcase(cell.name, p) for p in patterns)]
 
 
@@ -209,8 +212,14 @@ def generate_task_data(spec: StudySpec, out: Path, task: str) -> None:
     on the number of workers."""
     from isp.sim.generate import generate
 
-    generate(task, max(spec.demos), dataset_path(Path(out), spec, task), workers=spec.workers,
-             image_size=spec.image_size, progress=False)
+    generate(
+        task,
+        max(spec.demos),
+        dataset_path(Path(out), spec, task),
+        workers=spec.workers,
+        image_size=spec.image_size,
+        progress=False,
+    )
 
 
 def cell_overrides(spec: StudySpec, cell: Cell, minutes_left: float | None) -> dict[str, str]:
@@ -262,7 +271,11 @@ def cell_result(cell: Cell, run_dir: Path) -> dict[str, Any]:
     best = max(evals, key=lambda r: r["eval/success_rate"], default=None)
     kept = None if best is None else best_checkpoint(run_dir, best["step"])
     return {
-        "cell": cell.name, "task": cell.task, "demos": cell.demos, "method": cell.method, "seed": cell.seed,
+        "cell": cell.name,
+        "task": cell.task,
+        "demos": cell.demos,
+        "method": cell.method,
+        "seed": cell.seed,
         "steps": max((r.get("step", 0) for r in records), default=0),
         "wall_s": round(max((r.get("time", 0.0) for r in records), default=0.0), 1),
         "best_success": None if best is None else best["eval/success_rate"],
@@ -271,8 +284,9 @@ def cell_result(cell: Cell, run_dir: Path) -> dict[str, Any]:
         "final_success": evals[-1]["eval/success_rate"] if evals else None,
         "evals": [[round(r["time"], 1), r["step"], r["eval/success_rate"]] for r in evals],
         "val_pos_err_mm": errors[-1].get("val/pos_err_mm") if errors else None,
-        "action_errors": [[round(r["time"], 1), r["step"], r.get("val/pos_err_mm"), r.get("train_windows/pos_err_mm")]
-                          for r in errors],
+        "action_errors": [
+            [round(r["time"], 1), r["step"], r.get("val/pos_err_mm"), r.get("train_windows/pos_err_mm")] for r in errors
+        ],
     }
 
 
@@ -283,16 +297,19 @@ def frame_rotation_path(run_dir: Path, text: str) -> Path:
     return run_dir / FRAME_ROTATIONS / (rotation_file_name(text) + ".json")
 
 
-def frame_rotation_successes(spec: StudySpec, run_dir: Path, record: dict[str, Any],
-                             say: Callable[[str], None]) -> dict[str, float | None]:
+def frame_rotation_successes(
+    spec: StudySpec, run_dir: Path, record: dict[str, Any], say: Callable[[str], None]
+) -> dict[str, float | None]:
     """Success of a finished cell's best checkpoint (``record``'s) in each of ``spec.frame_rotations``,
     on the cell's own evaluation episodes: read from :func:`frame_rotation_path`, or evaluated there
     first (an :func:`isp.train.checkpoint_eval.write_results` file); None for a cell never evaluated."""
     if not spec.frame_rotations or record["best_step"] is None:
         return dict.fromkeys(spec.frame_rotations)
     if record["best_checkpoint"] is None:
-        raise CheckpointError(f"{run_dir}: the checkpoint of its best evaluation (step {record['best_step']}) "
-                              "was not kept; the frame rotations need it")
+        raise CheckpointError(
+            f"{run_dir}: the checkpoint of its best evaluation (step {record['best_step']}) "
+            "was not kept; the frame rotations need it"
+        )
     from isp.policies.frame_rotation import parse_frame_rotation
     from isp.train.checkpoint_dirs import checkpoint_metadata
     from isp.train.checkpoint_eval import evaluate_checkpoint, write_results
@@ -308,16 +325,25 @@ def frame_rotation_successes(spec: StudySpec, run_dir: Path, record: dict[str, A
         if not path.is_file():
             say(f"{checkpoint.name} in the frame rotated by {text}")
             summary = evaluate_checkpoint(
-                checkpoint, metadata["task"], train["n_eval_episodes"], workers=spec.workers, device=spec.device,
-                frame_rotation=parse_frame_rotation(text), seed=train["eval_seed"], env_kwargs=metadata["eval_env"],
-                echo=lambda message: None, progress=False,
+                checkpoint,
+                metadata["task"],
+                train["n_eval_episodes"],
+                workers=spec.workers,
+                device=spec.device,
+                frame_rotation=parse_frame_rotation(text),
+                seed=train["eval_seed"],
+                env_kwargs=metadata["eval_env"],
+                echo=lambda message: None,
+                progress=False,
             )
             write_results(path, {**summary, "frame_rotation_spec": text}, checkpoint)
         successes[text] = read_json(path, ConfigError)["eval/success_rate"]
     return successes
 
 
-def cell_record(spec: StudySpec, out: Path, cell: Cell, say: Callable[[str], None] = lambda message: None) -> dict[str, Any]:
+def cell_record(
+    spec: StudySpec, out: Path, cell: Cell, say: Callable[[str], None] = lambda message: None
+) -> dict[str, Any]:
     """The study record of a finished cell: :func:`cell_result` with its frame-rotation successes
     (the missing rotations evaluated first)."""
     run_dir = cell_dir(out, cell)
@@ -357,8 +383,10 @@ def file_lock(path: Path, wait_s: float, busy: Callable[[str], str]) -> Iterator
                 break
             except OSError as exc:
                 if exc.errno not in (errno.EACCES, errno.EAGAIN):
-                    raise ISPError(f"{path}: cannot take a lock ({exc.strerror}): the study folder needs a file "
-                                   "system with POSIX locks (NFSv4, or NFSv3 with its lock daemon)") from None
+                    raise ISPError(
+                        f"{path}: cannot take a lock ({exc.strerror}): the study folder needs a file "
+                        "system with POSIX locks (NFSv4, or NFSv3 with its lock daemon)"
+                    ) from None
                 if time.monotonic() >= deadline:
                     holder = os.pread(fd, 200, 0).decode(errors="replace").strip() or "another process"
                     raise ConfigError(busy(holder)) from None
@@ -372,17 +400,25 @@ def file_lock(path: Path, wait_s: float, busy: Callable[[str], str]) -> Iterator
 
 def study_lock(out: Path) -> contextlib.AbstractContextManager[None]:
     """The driver's lock: one driver (sequential or Ray) per study folder at a time."""
-    return file_lock(Path(out) / STUDY_LOCK, 0.0, lambda holder: (
-        f"{out}: another isp study is running in this folder ({holder}); one driver per folder (split a grid "
-        "between machines with an --out per part, or run it with --ray); if it was just stopped on another "
-        "machine, wait a minute"))
+    return file_lock(
+        Path(out) / STUDY_LOCK,
+        0.0,
+        lambda holder: (
+            f"{out}: another isp study is running in this folder ({holder}); one driver per folder (split a grid "
+            "between machines with an --out per part, or run it with --ray); if it was just stopped on another "
+            "machine, wait a minute"
+        ),
+    )
 
 
 def cell_lock(out: Path, cell: Cell) -> contextlib.AbstractContextManager[None]:
     """The lock of the process that works on a cell: an earlier attempt at it that is still being
     torn down (a stopped driver's task, say) finishes dying before the next one starts."""
-    return file_lock(Path(out) / "cells" / f".{cell.name}.lock", CELL_LOCK_WAIT_S, lambda holder: (
-        f"cell {cell.name} is still being worked on by {holder} after {CELL_LOCK_WAIT_S:.0f} s"))
+    return file_lock(
+        Path(out) / "cells" / f".{cell.name}.lock",
+        CELL_LOCK_WAIT_S,
+        lambda holder: (f"cell {cell.name} is still being worked on by {holder} after {CELL_LOCK_WAIT_S:.0f} s"),
+    )
 
 
 @contextlib.contextmanager
@@ -418,8 +454,13 @@ class CellOutcome:
         return self.trained_from is not None
 
 
-def run_cell(spec: StudySpec, out: Path, cell: Cell, threads: int | None = None,
-             say: Callable[[str], None] = lambda message: None) -> CellOutcome:
+def run_cell(
+    spec: StudySpec,
+    out: Path,
+    cell: Cell,
+    threads: int | None = None,
+    say: Callable[[str], None] = lambda message: None,
+) -> CellOutcome:
     """A cell's job, in whichever process runs it: under the cell's lock, train it (or resume it
     from its last checkpoint, or restart it if it stopped before one) unless it is done, mark it
     done, evaluate the missing frame rotations, and return its record. Running it again for a
@@ -492,16 +533,26 @@ def _train_cell(spec: StudySpec, cell: Cell, dataset: Path, run_dir: Path) -> in
         minutes_left = spec.minutes - (state["elapsed_s"] / 60 if state else 0.0)
     started = None
     if state is None or not (state.get("finished") or (minutes_left is not None and minutes_left <= 0)):
-        config = build_run_config(cell.policy, dataset, n_demos=cell.demos, preset=cell.preset,
-                                  overrides=cell_overrides(spec, cell, minutes_left))
+        config = build_run_config(
+            cell.policy,
+            dataset,
+            n_demos=cell.demos,
+            preset=cell.preset,
+            overrides=cell_overrides(spec, cell, minutes_left),
+        )
         train(config, run_dir, resume=state is not None, echo=lambda message: None)
         started = 0 if state is None else int(state["step"])
     atomic_write_text(run_dir / CELL_DONE, json.dumps({"done": True, "cell": cell.name}))
     return started
 
 
-def run_study(spec: StudySpec, out: str | Path, echo: Callable[[str], None] = print,
-              only: tuple[str, ...] = (), threads: int | None = None) -> list[dict[str, Any]]:
+def run_study(
+    spec: StudySpec,
+    out: str | Path,
+    echo: Callable[[str], None] = print,
+    only: tuple[str, ...] = (),
+    threads: int | None = None,
+) -> list[dict[str, Any]]:
     """Run (or continue) the study in ``out``, one cell after another in this process; returns the
     records of its cells and writes the results, the table and the plots
     (:mod:`isp.train.study_report`) after every cell.
@@ -522,16 +573,25 @@ def run_study(spec: StudySpec, out: str | Path, echo: Callable[[str], None] = pr
         for index, cell in enumerate(grid, 1):
             label = f"[study] cell {index}/{len(grid)} {cell.name}"
             if not is_done(out, cell):
-                left = sum(not is_done(out, c) for c in grid[index - 1:])
-                eta = f"ETA {format_minutes(left * sum(trained_s) / len(trained_s))}" if trained_s else (
-                    f"ETA {format_minutes(left * 60 * spec.minutes)} + evaluations" if spec.minutes else "ETA after this cell")
+                left = sum(not is_done(out, c) for c in grid[index - 1 :])
+                eta = (
+                    f"ETA {format_minutes(left * sum(trained_s) / len(trained_s))}"
+                    if trained_s
+                    else (
+                        f"ETA {format_minutes(left * 60 * spec.minutes)} + evaluations"
+                        if spec.minutes
+                        else "ETA after this cell"
+                    )
+                )
                 eta += f" ({format_minutes(time.perf_counter() - started)} so far)" if trained_s else ""
-                echo(f"{label}: {'resuming' if cell_dir(out, cell).exists() else 'training'}; "
-                     f"{left - 1} more to run after it; {eta}")
+                echo(
+                    f"{label}: {'resuming' if cell_dir(out, cell).exists() else 'training'}; "
+                    f"{left - 1} more to run after it; {eta}"
+                )
                 if cell.task not in generated:  # once per task and session (a file from a stopped session is completed)
                     generate_task_data(spec, out, cell.task)
                     generated.add(cell.task)
-            outcome = run_cell(spec, out, cell, threads, say=lambda message: echo(f"{label}: {message}"))
+            outcome = run_cell(spec, out, cell, threads, say=lambda message, label=label: echo(f"{label}: {message}"))
             if outcome.trained:
                 trained_s.append(outcome.seconds)
             records[cell.name] = outcome.record

@@ -34,9 +34,10 @@ import statistics
 import sys
 import time
 import uuid
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 from isp.atomic import atomic_write_text
 from isp.errors import ConfigError, ISPError
@@ -119,15 +120,32 @@ def _cell_job(spec: StudySpec, out: str, cell: Cell, threads: int, board: Any, _
     ip, host = _node()
     folder = Path(out)
     if not (folder / SPEC_FILE).is_file():
-        raise ISPError(f"node {ip} ({host}) does not see the study folder {out}: put it on storage every node "
-                       "mounts at the same path")
+        raise ISPError(
+            f"node {ip} ({host}) does not see the study folder {out}: put it on storage every node "
+            "mounts at the same path"
+        )
     state = None if is_done(folder, cell) else _latest_state(cell_dir(folder, cell))
-    board.post.remote({"cell": cell.name, "ip": ip, "host": host, "pid": os.getpid(),
-                       "step": None if state is None else int(state["step"])})
+    board.post.remote(
+        {
+            "cell": cell.name,
+            "ip": ip,
+            "host": host,
+            "pid": os.getpid(),
+            "step": None if state is None else int(state["step"]),
+        }
+    )
     outcome = run_cell(spec, folder, cell, threads)
-    return {"record": outcome.record, "trained": outcome.trained, "trained_from": outcome.trained_from,
-            "seconds": outcome.seconds, "ip": ip, "host": host, "pid": os.getpid(), "entered": entered,
-            "left": time.time()}
+    return {
+        "record": outcome.record,
+        "trained": outcome.trained,
+        "trained_from": outcome.trained_from,
+        "seconds": outcome.seconds,
+        "ip": ip,
+        "host": host,
+        "pid": os.getpid(),
+        "entered": entered,
+        "left": time.time(),
+    }
 
 
 class _Board:
@@ -154,8 +172,9 @@ def import_ray(local: bool) -> Any:
     try:
         import ray
     except ImportError:
-        raise ConfigError(f"--ray needs Ray: pip install '{RAY_REQUIREMENT}' (or 'isp[ray]'; scripts/setup.sh "
-                          "installs it)") from None
+        raise ConfigError(
+            f"--ray needs Ray: pip install '{RAY_REQUIREMENT}' (or 'isp[ray]'; scripts/setup.sh installs it)"
+        ) from None
     return ray
 
 
@@ -184,8 +203,10 @@ def check_reachable(address: str, timeout_s: float = 5.0) -> None:
         with socket.create_connection(target, timeout=timeout_s):
             pass
     except OSError as exc:
-        raise ConfigError(f"--ray {address}: no Ray cluster answers at {target[0]}:{target[1]} "
-                          f"({exc.strerror or exc}); start one (ray start --head) or give its address") from None
+        raise ConfigError(
+            f"--ray {address}: no Ray cluster answers at {target[0]}:{target[1]} "
+            f"({exc.strerror or exc}); start one (ray start --head) or give its address"
+        ) from None
 
 
 def connect(ray: Any, address: str | None) -> bool:
@@ -199,7 +220,9 @@ def connect(ray: Any, address: str | None) -> bool:
         try:
             ray.init(address=address, **options)
         except (ConnectionError, RuntimeError, ValueError) as exc:
-            raise ConfigError(f"--ray {address}: cannot connect to a Ray cluster ({str(exc).splitlines()[0]})") from None
+            raise ConfigError(
+                f"--ray {address}: cannot connect to a Ray cluster ({str(exc).splitlines()[0]})"
+            ) from None
     else:
         ray.init(include_dashboard=False, **options)
     return True
@@ -225,9 +248,17 @@ class Node:
 
 
 def alive_nodes(ray: Any) -> list[Node]:
-    return [Node(n["NodeID"], n.get("NodeManagerAddress", "?"), n.get("NodeManagerHostname", "?"),
-                 float(n.get("Resources", {}).get("CPU", 0)), float(n.get("Resources", {}).get("GPU", 0)))
-            for n in ray.nodes() if n.get("Alive")]
+    return [
+        Node(
+            n["NodeID"],
+            n.get("NodeManagerAddress", "?"),
+            n.get("NodeManagerHostname", "?"),
+            float(n.get("Resources", {}).get("CPU", 0)),
+            float(n.get("Resources", {}).get("GPU", 0)),
+        )
+        for n in ray.nodes()
+        if n.get("Alive")
+    ]
 
 
 def describe(nodes: list[Node]) -> str:
@@ -270,11 +301,22 @@ class RayStudy:
     """One session of a study on Ray: :meth:`run` checks the cluster, submits the work and collects
     the records (see the module's docstring). ``jobs`` keeps every cell task of the session."""
 
-    def __init__(self, spec: StudySpec, out: str | Path, address: str | None = None, cell_cpus: int | None = None,
-                 cell_gpus: float | None = None, only: tuple[str, ...] = (), echo: Callable[[str], None] = print,
-                 retries: int = 3, poll_s: float = 0.5):
+    def __init__(
+        self,
+        spec: StudySpec,
+        out: str | Path,
+        address: str | None = None,
+        cell_cpus: int | None = None,
+        cell_gpus: float | None = None,
+        only: tuple[str, ...] = (),
+        echo: Callable[[str], None] = print,
+        retries: int = 3,
+        poll_s: float = 0.5,
+    ):
         if spec.device.startswith("cuda:"):
-            raise ConfigError(f"--device {spec.device}: on Ray give --device cuda; each cell sees only the GPU Ray gives it")
+            raise ConfigError(
+                f"--device {spec.device}: on Ray give --device cuda; each cell sees only the GPU Ray gives it"
+            )
         if cell_cpus is not None and cell_cpus < 1:
             raise ConfigError(f"--cell-cpus must be at least 1, got {cell_cpus}")
         if cell_gpus is not None and cell_gpus < 0:
@@ -305,17 +347,23 @@ class RayStudy:
         where = f"the Ray cluster at {self.address}" if self.address else "the local Ray instance"
         self.cell_cpus, self.cell_gpus = cell_shape(self.spec, nodes, self.cell_cpus, self.cell_gpus)
         if self.cell_gpus > 0 and self.spec.device == "cpu":
-            raise ConfigError(f"--cell-gpus {self.cell_gpus:g} with --device cpu: the cells would hold GPUs they "
-                              "leave idle; give --device cuda, or --cell-gpus 0")
+            raise ConfigError(
+                f"--cell-gpus {self.cell_gpus:g} with --device cpu: the cells would hold GPUs they "
+                "leave idle; give --device cuda, or --cell-gpus 0"
+            )
         fitting = [n for n in nodes if n.fits(self.cell_cpus, self.cell_gpus)]
         if not fitting:
-            raise ConfigError(f"no node of {where} has the {self.cell_cpus} CPUs and {self.cell_gpus:g} GPUs a cell "
-                              f"asks for (its nodes: {describe(nodes) or 'none'}); lower --cell-cpus / --cell-gpus "
-                              "or add such nodes")
+            raise ConfigError(
+                f"no node of {where} has the {self.cell_cpus} CPUs and {self.cell_gpus:g} GPUs a cell "
+                f"asks for (its nodes: {describe(nodes) or 'none'}); lower --cell-cpus / --cell-gpus "
+                "or add such nodes"
+            )
         self.slots = sum(n.slots(self.cell_cpus, self.cell_gpus) for n in nodes)
         self.data_cpus = float(min(self.spec.workers, max(n.cpus for n in nodes)))
-        self.echo(f"[study] {where}: {len(nodes)} node(s), {describe(nodes)}; a cell asks for {self.cell_cpus} "
-                  f"CPU(s) (its torch threads) and {self.cell_gpus:g} GPU(s): {self.slots} cell(s) at a time")
+        self.echo(
+            f"[study] {where}: {len(nodes)} node(s), {describe(nodes)}; a cell asks for {self.cell_cpus} "
+            f"CPU(s) (its torch threads) and {self.cell_gpus:g} GPU(s): {self.slots} cell(s) at a time"
+        )
         return [n for n in nodes if n.fits(self.cell_cpus, self.cell_gpus) or n.fits(self.data_cpus, 0)]
 
     def _check_storage(self, ray: Any, nodes: list[Node]) -> None:
@@ -330,28 +378,41 @@ class RayStudy:
         atomic_write_text(marker, token)
         probe = ray.remote(_probe_job)
         try:
-            refs = {probe.options(num_cpus=0, max_retries=0, name="isp-storage-check", scheduling_strategy=
-                                  NodeAffinitySchedulingStrategy(node.node_id, soft=False)).remote(str(self.out), token): node
-                    for node in nodes}
+            refs = {
+                probe.options(
+                    num_cpus=0,
+                    max_retries=0,
+                    name="isp-storage-check",
+                    scheduling_strategy=NodeAffinitySchedulingStrategy(node.node_id, soft=False),
+                ).remote(str(self.out), token): node
+                for node in nodes
+            }
             ready, late = ray.wait(list(refs), num_returns=len(refs), timeout=PROBE_TIMEOUT_S)
             if late:
                 node = refs[late[0]]
-                raise ConfigError(f"node {node.ip} ({node.host}) did not answer the storage check in "
-                                  f"{PROBE_TIMEOUT_S:.0f} s")
+                raise ConfigError(
+                    f"node {node.ip} ({node.host}) did not answer the storage check in {PROBE_TIMEOUT_S:.0f} s"
+                )
             for ref in ready:
                 node = refs[ref]
                 try:
                     answer = ray.get(ref)
                 except Exception as exc:  # noqa: BLE001 - any failure there is the node's, said in one line
-                    raise ConfigError(f"node {node.ip} ({node.host}) cannot run isp's tasks ({_reason(exc)}); every "
-                                      "node needs the same Python environment with isp installed") from None
+                    raise ConfigError(
+                        f"node {node.ip} ({node.host}) cannot run isp's tasks ({_reason(exc)}); every "
+                        "node needs the same Python environment with isp installed"
+                    ) from None
                 if answer["error"] is not None:
-                    raise ConfigError(f"node {answer['ip']} ({answer['host']}) cannot use the study folder {self.out}: it "
-                                      f"{answer['error']}; put --out on storage every node mounts at the same path (NFS, "
-                                      "a parallel file system)")
+                    raise ConfigError(
+                        f"node {answer['ip']} ({answer['host']}) cannot use the study folder {self.out}: it "
+                        f"{answer['error']}; put --out on storage every node mounts at the same path (NFS, "
+                        "a parallel file system)"
+                    )
                 if answer["isp"] != isp.__version__:
-                    raise ConfigError(f"node {answer['ip']} ({answer['host']}) runs isp {answer['isp']}, the driver "
-                                      f"{isp.__version__}: every node needs the same isp")
+                    raise ConfigError(
+                        f"node {answer['ip']} ({answer['host']}) runs isp {answer['isp']}, the driver "
+                        f"{isp.__version__}: every node needs the same isp"
+                    )
         finally:
             marker.unlink(missing_ok=True)
 
@@ -367,8 +428,10 @@ class RayStudy:
         if self.records:
             write_results(out, grid, self.records)
         resuming = sum(cell_dir(out, c).exists() and not is_done(out, c) for c in todo)
-        self.echo(f"[study] {len(grid)} cells: {len(self.records)} done, {len(todo)} to run"
-                  + (f" ({resuming} resume from their checkpoints)" if resuming else ""))
+        self.echo(
+            f"[study] {len(grid)} cells: {len(self.records)} done, {len(todo)} to run"
+            + (f" ({resuming} resume from their checkpoints)" if resuming else "")
+        )
         self.started = time.perf_counter()
         self.failed: dict[str, str] = {}
         if todo:
@@ -381,9 +444,12 @@ class RayStudy:
         results = write_results(out, grid, self.records)
         if self.failed:
             shown = "; ".join(f"{name}: {why}" for name, why in list(self.failed.items())[:3])
-            raise ISPError(f"{len(self.failed)} of {len(grid)} cells failed ({shown}"
-                           + ("; ..." if len(self.failed) > 3 else "") + f"); the {len(results)} finished ones are in "
-                           f"{out / 'results.jsonl'}; run the same command again to retry the others")
+            raise ISPError(
+                f"{len(self.failed)} of {len(grid)} cells failed ({shown}"
+                + ("; ..." if len(self.failed) > 3 else "")
+                + f"); the {len(results)} finished ones are in "
+                f"{out / 'results.jsonl'}; run the same command again to retry the others"
+            )
         self.echo(f"[study] {len(grid)} cells done: {out / 'results.md'}")
         return results
 
@@ -393,8 +459,9 @@ class RayStudy:
 
         board = ray.remote(num_cpus=0, max_restarts=-1)(_Board)
         try:  # on the driver's node when it is one of the cluster's (not so for a Ray Client driver)
-            board = board.options(scheduling_strategy=NodeAffinitySchedulingStrategy(
-                ray.get_runtime_context().get_node_id(), soft=True))
+            board = board.options(
+                scheduling_strategy=NodeAffinitySchedulingStrategy(ray.get_runtime_context().get_node_id(), soft=True)
+            )
         except Exception:  # noqa: BLE001 - anywhere will do
             pass
         self.board = board.remote()
@@ -407,14 +474,26 @@ class RayStudy:
         demos_of: dict[str, Any] = {}
         for task in dict.fromkeys(c.task for c in todo if not is_done(self.out, c)):
             ref = data_job.options(num_cpus=self.data_cpus, max_retries=self.retries, name=f"demos-{task}").remote(
-                spec, out, task)
+                spec, out, task
+            )
             demos_of[task] = ref
             self.demos[ref] = task
         self.pending: dict[Any, Job] = {}
         for cell in todo:
-            ref = cell_job.options(num_cpus=self.cell_cpus, num_gpus=self.cell_gpus, max_retries=self.retries,
-                                   retry_exceptions=False, name=cell.name).remote(
-                spec, out, cell, self.cell_cpus, self.board, demos_of.get(cell.task) if not is_done(self.out, cell) else None)
+            ref = cell_job.options(
+                num_cpus=self.cell_cpus,
+                num_gpus=self.cell_gpus,
+                max_retries=self.retries,
+                retry_exceptions=False,
+                name=cell.name,
+            ).remote(
+                spec,
+                out,
+                cell,
+                self.cell_cpus,
+                self.board,
+                demos_of.get(cell.task) if not is_done(self.out, cell) else None,
+            )
             self.pending[ref] = self.jobs[cell.name] = Job(cell, time.time())
         self.data_failed: dict[str, str] = {}
         self.last_line = time.perf_counter()
@@ -441,9 +520,11 @@ class RayStudy:
                 self.records[job.cell.name] = job.result["record"]
                 write_results(self.out, self.grid, self.records)
                 best = job.result["record"]["best_success"]
-                self.echo(f"[study] cell {job.cell.name} finished on {job.result['host']} in "
-                          f"{format_minutes(job.result['seconds'])}"
-                          + ("" if best is None else f": best success {100 * best:.0f}%"))
+                self.echo(
+                    f"[study] cell {job.cell.name} finished on {job.result['host']} in "
+                    f"{format_minutes(job.result['seconds'])}"
+                    + ("" if best is None else f": best success {100 * best:.0f}%")
+                )
             if changed or time.perf_counter() - self.last_line > HEARTBEAT_S:
                 self._progress()
 
@@ -484,11 +565,15 @@ class RayStudy:
             where = f"on {event['host']} ({event['ip']})"
             step = event["step"]
             if len(job.starts) == 1:
-                self.echo(f"[study] cell {job.cell.name}: {'training' if step is None else f'resuming at step {step}'} {where}")
+                self.echo(
+                    f"[study] cell {job.cell.name}: {'training' if step is None else f'resuming at step {step}'} {where}"
+                )
             else:
-                self.echo(f"[study] cell {job.cell.name}: attempt {len(job.starts)} {where}, "
-                          + ("starting again (no checkpoint yet)" if step is None else f"resuming at step {step}")
-                          + " (Ray retried it: its worker or node died)")
+                self.echo(
+                    f"[study] cell {job.cell.name}: attempt {len(job.starts)} {where}, "
+                    + ("starting again (no checkpoint yet)" if step is None else f"resuming at step {step}")
+                    + " (Ray retried it: its worker or node died)"
+                )
         return bool(events)
 
     def _progress(self) -> None:
@@ -508,9 +593,11 @@ class RayStudy:
             eta = f"ETA {format_minutes(waves * 60 * self.spec.minutes)} + evaluations"
         else:
             eta = "ETA after the first cell"
-        self.echo(f"[study] {done}/{len(self.grid)} done, {running} running, {left} left"
-                  + (f", {failed} failed" if failed else "")
-                  + f"; {eta} ({format_minutes(time.perf_counter() - self.started)} so far)")
+        self.echo(
+            f"[study] {done}/{len(self.grid)} done, {running} running, {left} left"
+            + (f", {failed} failed" if failed else "")
+            + f"; {eta} ({format_minutes(time.perf_counter() - self.started)} so far)"
+        )
 
     def _cancel(self, ray: Any) -> None:
         """Stop this session's tasks (a stopped driver): their cells resume next time."""
@@ -535,9 +622,16 @@ def _reason(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {text[0] if text else ''}".rstrip(": ")
 
 
-def run_study_ray(spec: StudySpec, out: str | Path, address: str | None = None, cell_cpus: int | None = None,
-                  cell_gpus: float | None = None, only: tuple[str, ...] = (), echo: Callable[[str], None] = print,
-                  retries: int = 3) -> list[dict[str, Any]]:
+def run_study_ray(
+    spec: StudySpec,
+    out: str | Path,
+    address: str | None = None,
+    cell_cpus: int | None = None,
+    cell_gpus: float | None = None,
+    only: tuple[str, ...] = (),
+    echo: Callable[[str], None] = print,
+    retries: int = 3,
+) -> list[dict[str, Any]]:
     """Run (or continue) the study in ``out`` on Ray; returns the records of its cells, as
     :func:`isp.train.study.run_study` does (the same records, given the same ``cell_cpus`` threads
     there and the same kind of machine)."""

@@ -15,8 +15,9 @@ wall time and the open-loop position error against steps, each seed and the mean
 from __future__ import annotations
 
 import statistics
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 from isp.atomic import atomic_write_text
 
@@ -31,8 +32,11 @@ def _groups(results: list[dict[str, Any]]) -> dict[tuple[str, str, int], list[di
 def _over_seeds(values: list[float | None]) -> dict[str, Any]:
     """Mean (None without values), sample standard deviation (0 for one) and count of the values given."""
     given = [v for v in values if v is not None]
-    return {"seeds": len(given), "mean": statistics.fmean(given) if given else None,
-            "spread": statistics.stdev(given) if len(given) > 1 else 0.0}
+    return {
+        "seeds": len(given),
+        "mean": statistics.fmean(given) if given else None,
+        "spread": statistics.stdev(given) if len(given) > 1 else 0.0,
+    }
 
 
 def summarize(results: list[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -41,12 +45,19 @@ def summarize(results: list[dict[str, Any]]) -> list[dict[str, Any]]:
     specs = list(dict.fromkeys(spec for r in results for spec in r.get("frame_rotation_success", {})))
     rows = []
     for (method, task, demos), records in _groups(results).items():
-        rows.append({
-            "method": method, "task": task, "demos": demos, **_over_seeds([r["best_success"] for r in records]),
-            "rotations": {spec: _over_seeds([r.get("frame_rotation_success", {}).get(spec) for r in records])
-                          for spec in specs},
-            "walls_s": [r["wall_s"] for r in records],
-        })
+        rows.append(
+            {
+                "method": method,
+                "task": task,
+                "demos": demos,
+                **_over_seeds([r["best_success"] for r in records]),
+                "rotations": {
+                    spec: _over_seeds([r.get("frame_rotation_success", {}).get(spec) for r in records])
+                    for spec in specs
+                },
+                "walls_s": [r["wall_s"] for r in records],
+            }
+        )
     return rows
 
 
@@ -76,11 +87,14 @@ def format_table(rows: list[dict[str, Any]]) -> str:
     # a column's rotations: those evaluated for some cell of it; the shared columns: a result for every method
     rotated = {c: [s for s in specs if any(has_mean(m, c, s) for m in methods)] for c in columns}
     shared = [c for c in columns if all(has_mean(m, c) for m in methods)]
-    headers = [f"{t} {d} demos" + suffix for t, d in columns
-               for suffix in ["", *(f", frame {s}" for s in rotated[t, d])]]
+    headers = [
+        f"{t} {d} demos" + suffix for t, d in columns for suffix in ["", *(f", frame {s}" for s in rotated[t, d])]
+    ]
     mean_header = "mean over shared unrotated columns" if specs else "mean over shared columns"
-    lines = ["| method | " + " | ".join(headers) + f" | {mean_header} | wall time per cell |",
-             "|---|" + "---|" * (len(headers) + 2)]
+    lines = [
+        "| method | " + " | ".join(headers) + f" | {mean_header} | wall time per cell |",
+        "|---|" + "---|" * (len(headers) + 2),
+    ]
     for method in methods:
         cells, means, walls = [], [], []
         for column in columns:
@@ -122,8 +136,11 @@ def _per_task_figure(tasks: list[str], draw: Callable[[Any, str], str], xlabel: 
 def _plot_vs_demos(rows: list[dict[str, Any]], path: Path) -> None:
     def draw(ax: Any, task: str) -> str:
         for method in dict.fromkeys(r["method"] for r in rows):
-            points = sorted((r["demos"], r["mean"], r["spread"]) for r in rows
-                            if r["task"] == task and r["method"] == method and r["mean"] is not None)
+            points = sorted(
+                (r["demos"], r["mean"], r["spread"])
+                for r in rows
+                if r["task"] == task and r["method"] == method and r["mean"] is not None
+            )
             if points:
                 demos, mean, spread = zip(*points)
                 ax.errorbar(demos, mean, yerr=spread, marker="o", ms=3, capsize=2, label=method)
@@ -141,8 +158,13 @@ def _plot_vs_time(results: list[dict[str, Any]], path: Path) -> None:
             if curves:
                 n = min(len(c) for c in curves)
                 minutes = [statistics.fmean(c[i][0] for c in curves) / 60 for i in range(n)]
-                ax.plot(minutes, [statistics.fmean(c[i][2] for c in curves) for i in range(n)], marker="o", ms=3,
-                        label=method)
+                ax.plot(
+                    minutes,
+                    [statistics.fmean(c[i][2] for c in curves) for i in range(n)],
+                    marker="o",
+                    ms=3,
+                    label=method,
+                )
         return f"{task}, {demos} demos"
 
     _per_task_figure(list(dict.fromkeys(r["task"] for r in results)), draw, "training wall time (min)", "success", path)
@@ -151,8 +173,10 @@ def _plot_vs_time(results: list[dict[str, Any]], path: Path) -> None:
 def _mean_curve(curves: list[list[tuple[float, float]]]) -> tuple[list[float], list[float]]:
     """Point-wise mean of curves over seeds, by index, up to the shortest one."""
     n = min(len(c) for c in curves)
-    return ([statistics.fmean(c[i][0] for c in curves) for i in range(n)],
-            [statistics.fmean(c[i][1] for c in curves) for i in range(n)])
+    return (
+        [statistics.fmean(c[i][0] for c in curves) for i in range(n)],
+        [statistics.fmean(c[i][1] for c in curves) for i in range(n)],
+    )
 
 
 def _error_column(records: list[dict[str, Any]]) -> tuple[int, str]:
@@ -194,10 +218,17 @@ def _plot_learning_curves(results: list[dict[str, Any]], path: Path) -> None:
                     continue
                 for curve in curves:
                     ax.plot(*zip(*curve), color=colours[method], lw=0.6, alpha=0.35)
-                ax.plot(*_mean_curve(curves), color=colours[method], lw=1.8, marker="o", ms=3,
-                        label=f"{method} ({len(curves)} seed{'s' if len(curves) > 1 else ''})")
-        for ax, xlabel, ylabel in zip(row, ("optimiser steps", "training wall time (min)", "optimiser steps"),
-                                      ("success", "success", error_label)):
+                ax.plot(
+                    *_mean_curve(curves),
+                    color=colours[method],
+                    lw=1.8,
+                    marker="o",
+                    ms=3,
+                    label=f"{method} ({len(curves)} seed{'s' if len(curves) > 1 else ''})",
+                )
+        for ax, xlabel, ylabel in zip(
+            row, ("optimiser steps", "training wall time (min)", "optimiser steps"), ("success", "success", error_label)
+        ):
             ax.set_title(f"{task}, {demos} demos", fontsize=9)
             ax.set_xlabel(xlabel)
             ax.set_ylabel(ylabel, fontsize=8)
@@ -214,12 +245,20 @@ def _plot_learning_curves(results: list[dict[str, Any]], path: Path) -> None:
 def write_study_report(out: Path, results: list[dict[str, Any]]) -> None:
     """``results.md`` and the three plots under ``out``."""
     rows = summarize(results)
-    rotated = ("\n\nA column \"frame SPEC\": the cells' best checkpoints on the same episodes with the robot's world "
-               "frame rotated by SPEC (`isp eval --frame-rotation SPEC`)." if any(r["rotations"] for r in rows) else "")
-    text = ("# Study results\n\nMax-over-training success on the fixed evaluation seeds, mean ± spread over "
-            "training seeds (number of seeds), in percent. A method's mean is over the columns that every method "
-            "has a result in; the wall time per cell is the mean over all its cells." + rotated + "\n\n"
-            + format_table(rows))
+    rotated = (
+        "\n\nA column \"frame SPEC\": the cells' best checkpoints on the same episodes with the robot's world "
+        "frame rotated by SPEC (`isp eval --frame-rotation SPEC`)."
+        if any(r["rotations"] for r in rows)
+        else ""
+    )
+    text = (
+        "# Study results\n\nMax-over-training success on the fixed evaluation seeds, mean ± spread over "
+        "training seeds (number of seeds), in percent. A method's mean is over the columns that every method "
+        "has a result in; the wall time per cell is the mean over all its cells."
+        + rotated
+        + "\n\n"
+        + format_table(rows)
+    )
     atomic_write_text(Path(out) / "results.md", text)
     if any(r["mean"] is not None for r in rows):  # cells without evaluations have nothing to plot
         _plot_vs_demos(rows, Path(out) / "success_vs_demos.png")

@@ -36,13 +36,13 @@ from isp.errors import CheckpointError, ConfigError, ISPError
 from isp.policies.base import Policy
 from isp.train import distributed as dist_utils
 from isp.train.checkpoint_dirs import LATEST, TopK
-from isp.train.resume import Counters, restore_latest, save_latest
 from isp.train.config import RunConfig
 from isp.train.console import Console
 from isp.train.learner import LossModule, build_learner, plan_steps, seed_everything
 from isp.train.metrics import MetricsLogger
 from isp.train.periodic_eval import TRAIN_WINDOWS, VAL_WINDOWS, PeriodicEval, due, plan_rollouts
 from isp.train.report import format_duration, write_report
+from isp.train.resume import Counters, restore_latest, save_latest
 from isp.train.run_data import (
     dataset_env_name,
     load_run_data,
@@ -65,7 +65,9 @@ class TrainResult:
     wall_time_s: float
 
 
-def train(config: RunConfig, run_dir: str | Path, resume: bool = False, echo: Callable[[str], None] = print) -> TrainResult:
+def train(
+    config: RunConfig, run_dir: str | Path, resume: bool = False, echo: Callable[[str], None] = print
+) -> TrainResult:
     """Train (or, with ``resume``, continue) the run ``config`` in ``run_dir``; see :class:`Trainer`."""
     return Trainer(config, Path(run_dir), resume=resume, echo=echo).run()
 
@@ -118,9 +120,17 @@ class Trainer:
 
     def _metadata(self) -> dict[str, Any]:
         """What a checkpoint's config.json carries beside the policy."""
-        return {"epoch": self.epoch, "step": self.step, "run": self.run_dir.name, "ema": self.learner.ema is not None,
-                "dataset": str(self.config.data.path), "camera": self.config.data.camera.to_dict(),
-                "env_name": self.rollouts.env_name, "task": self.rollouts.task or self.train_cfg.eval_task, "eval_env": self.rollouts.env}
+        return {
+            "epoch": self.epoch,
+            "step": self.step,
+            "run": self.run_dir.name,
+            "ema": self.learner.ema is not None,
+            "dataset": str(self.config.data.path),
+            "camera": self.config.data.camera.to_dict(),
+            "env_name": self.rollouts.env_name,
+            "task": self.rollouts.task or self.train_cfg.eval_task,
+            "eval_env": self.rollouts.env,
+        }
 
     def _counters(self) -> Counters:
         return Counters(self.step, self.epoch, self.elapsed())
@@ -144,7 +154,9 @@ class Trainer:
         directory, and the state of a resumed run or the seeds of a new one."""
         tc, ctx, say = self.train_cfg, self.ctx, self.console.say
         if ctx.enabled:
-            say(f"[train] data-parallel over {ctx.world_size} processes; global batch {tc.batch_size} = {ctx.world_size} x {tc.batch_size // ctx.world_size}")
+            say(
+                f"[train] data-parallel over {ctx.world_size} processes; global batch {tc.batch_size} = {ctx.world_size} x {tc.batch_size // ctx.world_size}"
+            )
         per_rank = dist_utils.per_rank_batch(tc.batch_size, ctx)
         if not self.resume:
             self._on_main(lambda: check_new_run_dir(self.run_dir, self.config))
@@ -157,34 +169,61 @@ class Trainer:
         # nothing is written before the data, the task, the policy and the schedule have been checked
         if not self.resume:
             self._on_main(lambda: start_run_dir(self.run_dir, self.config))
-        self.periodic = PeriodicEval(self.config, self.run_dir, self.learner, self.data, self.rollouts, per_rank, ctx, self.device, say)
+        self.periodic = PeriodicEval(
+            self.config, self.run_dir, self.learner, self.data, self.rollouts, per_rank, ctx, self.device, say
+        )
         self.top_k = TopK(self.ckpt_root, tc.top_k)
         if self.resume:
-            counters, self.top_k = restore_latest(self.run_dir, self.learner, self.config.policy, tc.top_k, tc.seed, ctx, self.device, say)
+            counters, self.top_k = restore_latest(
+                self.run_dir, self.learner, self.config.policy, tc.top_k, tc.seed, ctx, self.device, say
+            )
             self.step, self.epoch, self.elapsed_before = counters.step, counters.epoch, counters.elapsed_s
             # the runtime-only keys (workers, device, ...) may have changed
             self._on_main(lambda: atomic_write_text(self.run_dir / CONFIG_FILE, self.config.to_json()))
         else:
             seed_everything(tc.seed + 7919 * ctx.rank)
         if ctx.is_main:
-            self.logger = MetricsLogger(self.run_dir, resume_step=self.step if self.resume else None, wandb=tc.wandb,
-                                        run_name=self.run_dir.name, config=self.config.to_dict())
-        self.report_info = {"n_parameters": self.learner.n_parameters, "epochs": self.plan.epochs, "world_size": ctx.world_size,
-                            "device": str(self.device), "dataset_sizes": f"{len(self.data.train)} / {self.data.n_val}"}
+            self.logger = MetricsLogger(
+                self.run_dir,
+                resume_step=self.step if self.resume else None,
+                wandb=tc.wandb,
+                run_name=self.run_dir.name,
+                config=self.config.to_dict(),
+            )
+        self.report_info = {
+            "n_parameters": self.learner.n_parameters,
+            "epochs": self.plan.epochs,
+            "world_size": ctx.world_size,
+            "device": str(self.device),
+            "dataset_sizes": f"{len(self.data.train)} / {self.data.n_val}",
+        }
 
     def _run(self) -> TrainResult:
         self._set_up()
         tc, plan = self.train_cfg, self.plan
         module: nn.Module = LossModule(self.learner.policy)
         if self.ctx.enabled:
-            module = nn.parallel.DistributedDataParallel(module, device_ids=[self.device.index] if self.device.type == "cuda" else None)
+            module = nn.parallel.DistributedDataParallel(
+                module, device_ids=[self.device.index] if self.device.type == "cuda" else None
+            )
         self.console.say(
             f"[train] {plan.epochs} epochs x {plan.steps_per_epoch} steps"
-            + (f", capped at train.max_steps = {plan.total_steps} steps " if plan.capped else f" = {plan.total_steps} steps ")
+            + (
+                f", capped at train.max_steps = {plan.total_steps} steps "
+                if plan.capped
+                else f" = {plan.total_steps} steps "
+            )
             + f"(batch {tc.batch_size}, lr {tc.lr:g}, {tc.lr_scheduler} with {tc.lr_warmup_steps} warm-up steps); "
-            + (f"evaluation on {self.rollouts.task!r} every {self.rollouts.every} epochs ({tc.n_eval_episodes} episodes)"
-               if self.rollouts.every else "no rollouts")
-            + (f"; action error every {self.periodic.action_error_every} epochs" if self.periodic.action_error_every else "")
+            + (
+                f"evaluation on {self.rollouts.task!r} every {self.rollouts.every} epochs ({tc.n_eval_episodes} episodes)"
+                if self.rollouts.every
+                else "no rollouts"
+            )
+            + (
+                f"; action error every {self.periodic.action_error_every} epochs"
+                if self.periodic.action_error_every
+                else ""
+            )
         )
         if self.step >= plan.total_steps:
             raise CheckpointError(f"{self.run_dir}: the run has already done its {plan.total_steps} steps")
@@ -200,9 +239,17 @@ class Trainer:
             self._end_of_epoch(epoch, final=final, partial=partial)
         self.console.close_bar()
         best = self.top_k.best
-        self.console.say(f"[train] done: {self.step} steps in {format_duration(self.elapsed())}; run directory {self.run_dir}")
-        return TrainResult(self.run_dir, self.step, self.epoch, best.success if best else self.last_success,
-                           self.ckpt_root / LATEST, self.elapsed())
+        self.console.say(
+            f"[train] done: {self.step} steps in {format_duration(self.elapsed())}; run directory {self.run_dir}"
+        )
+        return TrainResult(
+            self.run_dir,
+            self.step,
+            self.epoch,
+            best.success if best else self.last_success,
+            self.ckpt_root / LATEST,
+            self.elapsed(),
+        )
 
     def _train_epoch(self, module: nn.Module, epoch: int) -> bool:
         """One pass over the data; True when training must stop (step cap or time limit)."""
@@ -235,7 +282,9 @@ class Trainer:
             if self.step % tc.log_every == 0:
                 mean = float(running) / n_running  # the only host-device synchronisation of the loop
                 if not math.isfinite(mean):
-                    raise FloatingPointError(f"training loss became {mean} between steps {steps_at_log} and {self.step} (epoch {epoch + 1})")
+                    raise FloatingPointError(
+                        f"training loss became {mean} between steps {steps_at_log} and {self.step} (epoch {epoch + 1})"
+                    )
                 now = time.perf_counter()
                 rate = (self.step - steps_at_log) * tc.batch_size / max(now - t_log, 1e-9)
                 lr = learner.scheduler.get_last_lr()[0]
@@ -245,7 +294,9 @@ class Trainer:
                     console.set_total(max(self.step, min(total_steps, reachable)))
                 console.show(loss=f"{mean:.4f}", lr=f"{lr:.2e}", samples_s=f"{rate:.1f}", epoch=epoch + 1)
                 if self.logger is not None:
-                    self.logger.log("train", self.step, epoch, self.elapsed(), {"train/loss": mean, "lr": lr, "samples_per_s": rate})
+                    self.logger.log(
+                        "train", self.step, epoch, self.elapsed(), {"train/loss": mean, "lr": lr, "samples_per_s": rate}
+                    )
                 running.zero_()
                 n_running, t_log, steps_at_log = 0, now, self.step
             stop = self.step >= total_steps
@@ -270,7 +321,9 @@ class Trainer:
         steps_per_epoch = self.plan.steps_per_epoch
         done = self.step - epoch * steps_per_epoch
         if not 0 <= done < steps_per_epoch:
-            raise CheckpointError(f"{self.run_dir}: step {self.step} is not inside epoch {epoch + 1} ({steps_per_epoch} steps each)")
+            raise CheckpointError(
+                f"{self.run_dir}: step {self.step} is not inside epoch {epoch + 1} ({steps_per_epoch} steps each)"
+            )
         self.train_loader.set_epoch(epoch)
         # the DistributedSampler cannot start mid-epoch: load and skip the batches already trained
         return itertools.islice(self.train_loader, done, None) if done else self.train_loader
@@ -297,8 +350,15 @@ class Trainer:
                 self.logger.log("eval", self.step, epoch, self.elapsed(), evaluated)
             admitted, dropped = self.top_k.admit(done, evaluated["eval/success_rate"])
         if rollout or final or done % tc.checkpoint_every == 0:
-            path = save_latest(self.run_dir, self.learner, self._counters(), self.top_k, self._metadata(), self.ctx,
-                               finished=final and not self.time_stopped)
+            path = save_latest(
+                self.run_dir,
+                self.learner,
+                self._counters(),
+                self.top_k,
+                self._metadata(),
+                self.ctx,
+                finished=final and not self.time_stopped,
+            )
             if self.ctx.is_main:
                 self.top_k.materialize(admitted, dropped, path)
         if self.ctx.is_main and (rollout or final):
@@ -313,5 +373,8 @@ class Trainer:
         if self.logger is not None:
             self.logger.log("action_error", self.step, epoch, self.elapsed(), errors)
         shown = VAL_WINDOWS if f"{VAL_WINDOWS}/pos_err_mm" in errors else TRAIN_WINDOWS
-        self.console.pin(pos=f"{errors[f'{shown}/pos_err_mm']:.1f}mm", rot=f"{errors[f'{shown}/rot_err_deg']:.1f}°",
-                         grip=f"{errors[f'{shown}/gripper_acc']:.2f}")
+        self.console.pin(
+            pos=f"{errors[f'{shown}/pos_err_mm']:.1f}mm",
+            rot=f"{errors[f'{shown}/rot_err_deg']:.1f}°",
+            grip=f"{errors[f'{shown}/gripper_acc']:.2f}",
+        )

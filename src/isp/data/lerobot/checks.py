@@ -23,7 +23,12 @@ def inspect(path: str | os.PathLike) -> dict:
         first = meta.episodes[0].videos[key].file
         try:
             stream = stream_info(meta.root / first, meta.where(first))
-            videos[key] = {"codec": stream.codec, "height": stream.height, "width": stream.width, "pix_fmt": stream.pix_fmt}
+            videos[key] = {
+                "codec": stream.codec,
+                "height": stream.height,
+                "width": stream.width,
+                "pix_fmt": stream.pix_fmt,
+            }
         except DatasetError as exc:
             videos[key] = {"error": str(exc)}
         videos[key]["files"] = len({e.videos[key].file for e in meta.episodes})

@@ -63,7 +63,7 @@ def rotation_to_matrix(values: np.ndarray, fmt: str) -> np.ndarray:
     if fmt == "matrix":
         return values.reshape(-1, 3, 3)
     rotation_width(fmt)
-    return Rotation.from_euler(fmt[len("euler_"):], values).as_matrix()
+    return Rotation.from_euler(fmt[len("euler_") :], values).as_matrix()
 
 
 def rotation_problem(values: np.ndarray, fmt: str, tolerance: float) -> tuple[int, str] | None:
@@ -78,7 +78,12 @@ def rotation_problem(values: np.ndarray, fmt: str, tolerance: float) -> tuple[in
         what = "non-unit quaternion"
     elif fmt.startswith("rot6d"):
         a, b = values[:, :3], values[:, 3:]
-        err = np.max(np.stack([np.abs(np.linalg.norm(a, axis=1) - 1), np.abs(np.linalg.norm(b, axis=1) - 1), np.abs((a * b).sum(1))]), 0)
+        err = np.max(
+            np.stack(
+                [np.abs(np.linalg.norm(a, axis=1) - 1), np.abs(np.linalg.norm(b, axis=1) - 1), np.abs((a * b).sum(1))]
+            ),
+            0,
+        )
         what = "6-D rotation whose two vectors are not orthonormal"
     elif fmt == "matrix":
         m = values.reshape(-1, 3, 3)
@@ -143,7 +148,9 @@ class FeatureMapping:
             )
         for name, fmt in (("lerobot_rotation", rotation), ("lerobot_action_rotation", action_rotation)):
             if not fmt:
-                raise ConfigError(f"data.{name} is not set: state the orientation format (never guessed): {', '.join(ROTATION_WIDTH)}, euler_<seq>")
+                raise ConfigError(
+                    f"data.{name} is not set: state the orientation format (never guessed): {', '.join(ROTATION_WIDTH)}, euler_<seq>"
+                )
             rotation_width(fmt)
         return cls({k: Column.parse(str(features[k]), k) for k in INPUTS}, rotation, action_rotation)
 

@@ -99,12 +99,16 @@ class LeRobotMeta:
     def split(self, name: str) -> list[Episode]:
         """Episodes of ``info.json``'s ``splits[name]`` (``"start:stop"`` episode ranges)."""
         if name not in self.splits:
-            raise DatasetError(f"{self.where(INFO)}: splits/{name}: no such split (splits: {sorted(self.splits) or 'none'})")
+            raise DatasetError(
+                f"{self.where(INFO)}: splits/{name}: no such split (splits: {sorted(self.splits) or 'none'})"
+            )
         episodes = []
         for part in str(self.splits[name]).split(","):
             start, sep, stop = part.partition(":")
             if not sep or not start.strip().isdigit() or not stop.strip().isdigit():
-                raise DatasetError(f"{self.where(INFO)}: splits/{name}: {self.splits[name]!r} is not of the form 'start:stop'")
+                raise DatasetError(
+                    f"{self.where(INFO)}: splits/{name}: {self.splits[name]!r} is not of the form 'start:stop'"
+                )
             wanted = range(int(start), int(stop))
             episodes += [e for e in self.episodes if e.index in wanted]
         if not episodes:
@@ -130,7 +134,9 @@ def _features(root: Path, info: dict) -> dict[str, Feature]:
     for name, spec in raw.items():
         if not isinstance(spec, dict) or "dtype" not in spec or not isinstance(spec.get("shape"), list):
             raise DatasetError(f"{root}: {INFO}: features/{name}: needs 'dtype' and a 'shape' list, got {spec!r}")
-        out[name] = Feature(name, str(spec["dtype"]), tuple(int(s) for s in spec["shape"]), spec.get("names"), spec.get("info"))
+        out[name] = Feature(
+            name, str(spec["dtype"]), tuple(int(s) for s in spec["shape"]), spec.get("names"), spec.get("info")
+        )
     return out
 
 
@@ -166,9 +172,13 @@ def _episodes_v30(root: Path, info: dict, video_keys: list[str]) -> list[Episode
             videos = {}
             for key in video_keys:
                 path = info["video_path"].format(
-                    video_key=key, chunk_index=row[f"videos/{key}/chunk_index"], file_index=row[f"videos/{key}/file_index"]
+                    video_key=key,
+                    chunk_index=row[f"videos/{key}/chunk_index"],
+                    file_index=row[f"videos/{key}/file_index"],
                 )
-                videos[key] = VideoSpan(path, float(row[f"videos/{key}/from_timestamp"]), float(row[f"videos/{key}/to_timestamp"]))
+                videos[key] = VideoSpan(
+                    path, float(row[f"videos/{key}/from_timestamp"]), float(row[f"videos/{key}/to_timestamp"])
+                )
             episodes.append(Episode(int(row["episode_index"]), int(row["length"]), data_file, videos))
     return episodes
 
@@ -187,7 +197,9 @@ def _episodes_v21(root: Path, info: dict, video_keys: list[str]) -> list[Episode
             row = json.loads(line)
             index, length = int(row["episode_index"]), int(row["length"])
         except (json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
-            raise DatasetError(f"{root}: {relative}: line {number}: expected an object with episode_index and length ({exc})") from None
+            raise DatasetError(
+                f"{root}: {relative}: line {number}: expected an object with episode_index and length ({exc})"
+            ) from None
         fields = {"episode_chunk": index // chunks, "episode_index": index}
         videos = {key: VideoSpan(info["video_path"].format(video_key=key, **fields), 0.0, None) for key in video_keys}
         episodes.append(Episode(index, length, info["data_path"].format(**fields), videos))
@@ -204,7 +216,9 @@ def read_meta(path: str | os.PathLike) -> LeRobotMeta:
         raise DatasetError(f"{root}: {INFO}: expected a JSON object")
     version = info.get("codebase_version")
     if version not in VERSIONS:
-        raise DatasetError(f"{root}: {INFO}: codebase_version {version!r} is not supported (reads {', '.join(VERSIONS)})")
+        raise DatasetError(
+            f"{root}: {INFO}: codebase_version {version!r} is not supported (reads {', '.join(VERSIONS)})"
+        )
     for key in ("fps", "data_path"):
         if key not in info:
             raise DatasetError(f"{root}: {INFO}: missing key {key!r}")
@@ -218,12 +232,21 @@ def read_meta(path: str | os.PathLike) -> LeRobotMeta:
     try:
         episodes = (_episodes_v30 if version == "v3.0" else _episodes_v21)(root, info, video_keys)
     except (KeyError, IndexError) as exc:
-        raise DatasetError(f"{root}: {INFO}: data_path/video_path template needs {exc} ({info['data_path']!r})") from None
+        raise DatasetError(
+            f"{root}: {INFO}: data_path/video_path template needs {exc} ({info['data_path']!r})"
+        ) from None
     if not episodes:
         raise DatasetError(f"{root}: the dataset holds no episodes")
     episodes.sort(key=lambda e: e.index)
     meta = LeRobotMeta(
-        root, version, float(fps), features, episodes, info.get("total_frames"), dict(info.get("splits") or {}), info.get("robot_type")
+        root,
+        version,
+        float(fps),
+        features,
+        episodes,
+        info.get("total_frames"),
+        dict(info.get("splits") or {}),
+        info.get("robot_type"),
     )
     indices = [e.index for e in episodes]
     expected = list(range(len(episodes)))
@@ -231,5 +254,7 @@ def read_meta(path: str | os.PathLike) -> LeRobotMeta:
         duplicates = sorted({i for i in indices if indices.count(i) > 1})
         gaps = sorted(set(range(max(indices) + 1)) - set(indices))
         what = f"duplicate episode_index {duplicates}" if duplicates else f"episode index gap: {gaps[:5]} missing"
-        meta.problems.append(f"{root}: meta/episodes: {what} (episodes must be numbered 0..{len(episodes) - 1}; {len(episodes)} episodes)")
+        meta.problems.append(
+            f"{root}: meta/episodes: {what} (episodes must be numbered 0..{len(episodes) - 1}; {len(episodes)} episodes)"
+        )
     return meta

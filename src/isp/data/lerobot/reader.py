@@ -52,7 +52,9 @@ def select_episodes(meta: LeRobotMeta, filter_key: str | None, n_demos: int | No
     if n_demos is not None:
         if n_demos > len(episodes):
             where = f"splits/{filter_key}" if filter_key else "the dataset"
-            raise DatasetError(f"{meta.root}: asked for the first {n_demos} episodes but {where} has only {len(episodes)}")
+            raise DatasetError(
+                f"{meta.root}: asked for the first {n_demos} episodes but {where} has only {len(episodes)}"
+            )
         episodes = episodes[:n_demos]
     return episodes
 
@@ -103,16 +105,22 @@ def scan(meta: LeRobotMeta, mapping: FeatureMapping, episodes: list[Episode]) ->
         feature = meta.features.get(column.feature)
         if feature is None:
             known = ", ".join(meta.features)
-            problems.append(f"{info}: features/{column.feature}: missing feature (our '{ours}'; features: {known}){joint_hint(meta)}")
+            problems.append(
+                f"{info}: features/{column.feature}: missing feature (our '{ours}'; features: {known}){joint_hint(meta)}"
+            )
             continue
         if ours == "image":
             if not feature.is_video or len(feature.shape) != 3 or feature.shape[2] != 3:
-                problems.append(f"{info}: features/{column.feature}: our 'image' needs a video feature of shape (H, W, 3), got {feature.dtype} {feature.shape}")
+                problems.append(
+                    f"{info}: features/{column.feature}: our 'image' needs a video feature of shape (H, W, 3), got {feature.dtype} {feature.shape}"
+                )
             else:
                 layout.image_hw = (feature.shape[0], feature.shape[1])
             continue
         if feature.dtype not in NUMERIC or len(feature.shape) != 1:
-            problems.append(f"{info}: features/{column.feature}: our '{ours}' needs a numeric vector feature, got {feature.dtype} of shape {feature.shape}")
+            problems.append(
+                f"{info}: features/{column.feature}: our '{ours}' needs a numeric vector feature, got {feature.dtype} of shape {feature.shape}"
+            )
             continue
         width = column.width(feature.shape)
         allowed = mapping.expected_width(ours)
@@ -122,7 +130,9 @@ def scan(meta: LeRobotMeta, mapping: FeatureMapping, episodes: list[Episode]) ->
                 what += f" ({mapping.rotation})"
             elif ours == "action":
                 what += f" ([position 3, {mapping.action_rotation}, gripper 1])"
-            problems.append(f"{info}: features/{column}: our '{ours}' needs {what}, got {width} of shape {feature.shape}")
+            problems.append(
+                f"{info}: features/{column}: our '{ours}' needs {what}, got {width} of shape {feature.shape}"
+            )
     if layout.image_hw is not None:
         _scan_videos(layout, mapping.columns["image"].feature)
     return layout
@@ -141,7 +151,9 @@ def _scan_videos(layout: Layout, key: str) -> None:
             layout.problems.append(f"{exc} (feature {key}; info.json states video.codec {stated!r})")
             continue
         if not decodable(stream.codec):
-            layout.problems.append(f"{where}: unknown codec {stream.codec!r}: this PyAV build has no decoder for it (feature {key})")
+            layout.problems.append(
+                f"{where}: unknown codec {stream.codec!r}: this PyAV build has no decoder for it (feature {key})"
+            )
         elif (stream.height, stream.width) != layout.image_hw:
             layout.problems.append(
                 f"{where}: frames of {stream.height}x{stream.width}, but features/{key} has shape {meta.features[key].shape}"
@@ -195,7 +207,9 @@ def read_episode(
     table, rows = tables.rows(episode)
     length = len(rows)
     if length != episode.length:
-        problems.append(f"{where}: episode {episode.index}: {length} frames, but meta/episodes gives length {episode.length}")
+        problems.append(
+            f"{where}: episode {episode.index}: {length} frames, but meta/episodes gives length {episode.length}"
+        )
         return {}, problems
     if length == 0:
         problems.append(f"{where}: episode {episode.index}: zero-length episode")
@@ -233,14 +247,18 @@ def read_episode(
     if with_images and layout.image_hw is not None and layout.videos_ok:
         key = mapping.columns["image"].feature
         span = episode.videos[key]
-        frames, video_problems = decode_span(meta.root / span.file, meta.where(span.file), span.from_timestamp, length, meta.fps)
+        frames, video_problems = decode_span(
+            meta.root / span.file, meta.where(span.file), span.from_timestamp, length, meta.fps
+        )
         problems += [f"{p} (episode {episode.index}, feature {key})" for p in video_problems]
         if not video_problems:
             out["image"] = frames
     return out, problems
 
 
-def _convert(raw: dict[str, np.ndarray], mapping: FeatureMapping, label: str, problems: list[str]) -> dict[str, np.ndarray]:
+def _convert(
+    raw: dict[str, np.ndarray], mapping: FeatureMapping, label: str, problems: list[str]
+) -> dict[str, np.ndarray]:
     """Mapped columns -> ISP's arrays; invalid orientations become problems."""
     out: dict[str, np.ndarray] = {}
     if "eef_pos" in raw:
@@ -251,7 +269,9 @@ def _convert(raw: dict[str, np.ndarray], mapping: FeatureMapping, label: str, pr
     if "eef_rot" in raw:
         bad = rotation_problem(raw["eef_rot"], mapping.rotation, ROTATION_TOLERANCE)
         if bad:
-            problems.append(f"{label}/{mapping.columns['eef_rot']}: {bad[1]}; format {mapping.rotation} (shape {raw['eef_rot'].shape})")
+            problems.append(
+                f"{label}/{mapping.columns['eef_rot']}: {bad[1]}; format {mapping.rotation} (shape {raw['eef_rot'].shape})"
+            )
         else:
             out["eef_quat"] = matrix_to_quat(rotation_to_matrix(raw["eef_rot"], mapping.rotation))
     if "action" in raw:
@@ -259,9 +279,10 @@ def _convert(raw: dict[str, np.ndarray], mapping: FeatureMapping, label: str, pr
         rot = action[:, 3:-1]
         bad = rotation_problem(rot, mapping.action_rotation, ROTATION_TOLERANCE)
         if bad:
-            problems.append(f"{label}/{mapping.columns['action']}: {bad[1]}; format {mapping.action_rotation} (shape {action.shape})")
+            problems.append(
+                f"{label}/{mapping.columns['action']}: {bad[1]}; format {mapping.action_rotation} (shape {action.shape})"
+            )
         else:
             rot6d = matrix_to_rot6d(rotation_to_matrix(rot, mapping.action_rotation))
             out["action"] = np.concatenate([action[:, :3], rot6d, action[:, -1:]], 1)
     return out
-

@@ -9,7 +9,15 @@ from isp.data.convention import image_convention
 from isp.data.episodes import EpisodeSource, raise_first
 from isp.data.lerobot.mapping import FeatureMapping
 from isp.data.lerobot.meta import LeRobotMeta, read_meta
-from isp.data.lerobot.reader import TableCache, data_columns, joint_hint, read_episode, read_isp_meta, scan, select_episodes
+from isp.data.lerobot.reader import (
+    TableCache,
+    data_columns,
+    joint_hint,
+    read_episode,
+    read_isp_meta,
+    scan,
+    select_episodes,
+)
 from isp.errors import ConfigError, DatasetError
 
 
@@ -24,7 +32,11 @@ def resolve_mapping(meta: LeRobotMeta, features: dict[str, str], rotation: str, 
                 f"data.lerobot_action_rotation (`isp data info {meta.root}` lists the features: {', '.join(meta.features)})"
                 + joint_hint(meta)
             )
-        features, rotation, action_rotation = stored["lerobot_features"], stored["lerobot_rotation"], stored["lerobot_action_rotation"]
+        features, rotation, action_rotation = (
+            stored["lerobot_features"],
+            stored["lerobot_rotation"],
+            stored["lerobot_action_rotation"],
+        )
     try:
         return FeatureMapping.from_settings(features, rotation, action_rotation)
     except ConfigError as exc:
@@ -54,4 +66,12 @@ def lerobot_source(config: DataConfig) -> EpisodeSource:
         return values
 
     names = [e.name for e in episodes]
-    return EpisodeSource(root, f"features/{mapping.columns['image'].feature}", names, [e.length for e in episodes], layout.image_hw, lerobot_convention(config.image_convention, meta), read)
+    return EpisodeSource(
+        root,
+        f"features/{mapping.columns['image'].feature}",
+        names,
+        [e.length for e in episodes],
+        layout.image_hw,
+        lerobot_convention(config.image_convention, meta),
+        read,
+    )

@@ -60,8 +60,12 @@ def stream_info(path: Path, where: str) -> StreamInfo:
             raise DatasetError(f"{where}: unknown codec: this PyAV build cannot identify or decode the video stream")
         rate = stream.average_rate or stream.guessed_rate
         return StreamInfo(
-            stream.codec_context.codec.canonical_name, stream.codec_context.width, stream.codec_context.height,
-            stream.codec_context.pix_fmt, float(rate) if rate else None, int(stream.frames or 0) or None,
+            stream.codec_context.codec.canonical_name,
+            stream.codec_context.width,
+            stream.codec_context.height,
+            stream.codec_context.pix_fmt,
+            float(rate) if rate else None,
+            int(stream.frames or 0) or None,
         )
 
 
@@ -103,7 +107,9 @@ def decode_span(path: Path, where: str, start: float, n_frames: int, fps: float)
                 if len(frames) == n_frames:
                     break
         except av.error.FFmpegError as exc:
-            problems.append(f"{where}: decoding failed after {len(frames)} frames of the span from t={start:.4f}s ({exc})")
+            problems.append(
+                f"{where}: decoding failed after {len(frames)} frames of the span from t={start:.4f}s ({exc})"
+            )
     if len(frames) < n_frames and not problems:
         problems.append(
             f"{where}: video shorter than its frames: {len(frames)} frames from t={start:.4f}s, the episode has {n_frames}"

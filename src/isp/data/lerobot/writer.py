@@ -60,17 +60,28 @@ def _vector(values: np.ndarray) -> pa.FixedSizeListArray:
 def _stats(values: np.ndarray) -> dict[str, list]:
     """LeRobot's per-feature statistics over frames (axis 0)."""
     return {
-        "min": values.min(0).tolist(), "max": values.max(0).tolist(), "mean": values.mean(0).tolist(),
-        "std": values.std(0).tolist(), "count": [int(len(values))],
+        "min": values.min(0).tolist(),
+        "max": values.max(0).tolist(),
+        "mean": values.mean(0).tolist(),
+        "std": values.std(0).tolist(),
+        "count": [int(len(values))],
     }
 
 
-def _image_stats(sums: np.ndarray, squares: np.ndarray, low: np.ndarray, high: np.ndarray, pixels: int, count: int) -> dict[str, list]:
+def _image_stats(
+    sums: np.ndarray, squares: np.ndarray, low: np.ndarray, high: np.ndarray, pixels: int, count: int
+) -> dict[str, list]:
     """Per-channel statistics of pixel values in [0, 1] over ``count`` frames, shaped (3, 1, 1) as LeRobot stores them."""
     mean = sums / pixels
     std = np.sqrt(np.maximum(squares / pixels - mean**2, 0))
     shape = lambda v: np.asarray(v, np.float64).reshape(3, 1, 1).tolist()  # noqa: E731
-    return {"min": shape(low / 255), "max": shape(high / 255), "mean": shape(mean / 255), "std": shape(std / 255), "count": [count]}
+    return {
+        "min": shape(low / 255),
+        "max": shape(high / 255),
+        "mean": shape(mean / 255),
+        "std": shape(std / 255),
+        "count": [count],
+    }
 
 
 def _tasks_table(task: str) -> pa.Table:
@@ -80,7 +91,13 @@ def _tasks_table(task: str) -> pa.Table:
         "index_columns": ["task"],
         "column_indexes": [],
         "columns": [
-            {"name": "task_index", "field_name": "task_index", "pandas_type": "int64", "numpy_type": "int64", "metadata": None},
+            {
+                "name": "task_index",
+                "field_name": "task_index",
+                "pandas_type": "int64",
+                "numpy_type": "int64",
+                "metadata": None,
+            },
             {"name": "task", "field_name": "task", "pandas_type": "unicode", "numpy_type": "object", "metadata": None},
         ],
     }
@@ -128,7 +145,9 @@ def export_lerobot(
             frame_index.append(np.arange(length, dtype=np.int64))
         lengths = list(source.lengths)
     if frames[0].shape[0] % 2 or frames[0].shape[1] % 2:
-        raise DatasetError(f"{src}: obs/{DEFAULT_OBS_KEYS['image']}: yuv420p video needs even image sizes, got {frames[0].shape[:2]}")
+        raise DatasetError(
+            f"{src}: obs/{DEFAULT_OBS_KEYS['image']}: yuv420p video needs even image sizes, got {frames[0].shape[:2]}"
+        )
     state_all, action_all = np.concatenate(state), np.concatenate(action)
     frame_all = np.concatenate(frame_index)
     n = len(frame_all)
@@ -137,55 +156,94 @@ def export_lerobot(
     starts = ends - np.asarray(lengths)
     out = Path(out)
     with atomic_directory(out) as tmp:
-        stream = encode(tmp / VIDEO_PATH.format(video_key=IMAGE_KEY, chunk_index=0, file_index=0), frames, int(fps), codec, crf, gop)
-        data = pa.table({
-            "observation.state": _vector(state_all),
-            "action": _vector(action_all),
-            "timestamp": pa.array((frame_all / fps).astype(np.float32)),
-            "frame_index": pa.array(frame_all),
-            "episode_index": pa.array(np.concatenate(episode)),
-            "index": pa.array(np.arange(n, dtype=np.int64)),
-            "task_index": pa.array(np.zeros(n, np.int64)),
-        })
+        stream = encode(
+            tmp / VIDEO_PATH.format(video_key=IMAGE_KEY, chunk_index=0, file_index=0), frames, int(fps), codec, crf, gop
+        )
+        data = pa.table(
+            {
+                "observation.state": _vector(state_all),
+                "action": _vector(action_all),
+                "timestamp": pa.array((frame_all / fps).astype(np.float32)),
+                "frame_index": pa.array(frame_all),
+                "episode_index": pa.array(np.concatenate(episode)),
+                "index": pa.array(np.arange(n, dtype=np.int64)),
+                "task_index": pa.array(np.zeros(n, np.int64)),
+            }
+        )
         (tmp / "data/chunk-000").mkdir(parents=True)
         pq.write_table(data, tmp / f"data/{CHUNK_FILE}.parquet")
         video_col = f"videos/{IMAGE_KEY}"
         zeros = pa.array(np.zeros(len(lengths), np.int64))
-        episodes = pa.table({
-            "episode_index": pa.array(np.arange(len(lengths), dtype=np.int64)),
-            "tasks": pa.array([[task]] * len(lengths), pa.list_(pa.string())),
-            "length": pa.array(np.asarray(lengths, np.int64)),
-            "data/chunk_index": zeros, "data/file_index": zeros,
-            "dataset_from_index": pa.array(starts.astype(np.int64)), "dataset_to_index": pa.array(ends.astype(np.int64)),
-            f"{video_col}/chunk_index": zeros, f"{video_col}/file_index": zeros,
-            f"{video_col}/from_timestamp": pa.array(starts / fps), f"{video_col}/to_timestamp": pa.array(ends / fps),
-            "meta/episodes/chunk_index": zeros, "meta/episodes/file_index": zeros,
-        })
+        episodes = pa.table(
+            {
+                "episode_index": pa.array(np.arange(len(lengths), dtype=np.int64)),
+                "tasks": pa.array([[task]] * len(lengths), pa.list_(pa.string())),
+                "length": pa.array(np.asarray(lengths, np.int64)),
+                "data/chunk_index": zeros,
+                "data/file_index": zeros,
+                "dataset_from_index": pa.array(starts.astype(np.int64)),
+                "dataset_to_index": pa.array(ends.astype(np.int64)),
+                f"{video_col}/chunk_index": zeros,
+                f"{video_col}/file_index": zeros,
+                f"{video_col}/from_timestamp": pa.array(starts / fps),
+                f"{video_col}/to_timestamp": pa.array(ends / fps),
+                "meta/episodes/chunk_index": zeros,
+                "meta/episodes/file_index": zeros,
+            }
+        )
         (tmp / "meta/episodes/chunk-000").mkdir(parents=True)
         pq.write_table(episodes, tmp / f"meta/episodes/{CHUNK_FILE}.parquet")
         pq.write_table(_tasks_table(task), tmp / "meta/tasks.parquet")
         stats = {
             IMAGE_KEY: _image_stats(pixel_sum, pixel_square, pixel_min, pixel_max, n * height * width, n),
-            "observation.state": _stats(state_all), "action": _stats(action_all),
+            "observation.state": _stats(state_all),
+            "action": _stats(action_all),
             "timestamp": _stats(data.column("timestamp").to_numpy()[:, None]),
-            **{k: _stats(data.column(k).to_numpy()[:, None].astype(np.float64)) for k in ("frame_index", "episode_index", "index", "task_index")},
+            **{
+                k: _stats(data.column(k).to_numpy()[:, None].astype(np.float64))
+                for k in ("frame_index", "episode_index", "index", "task_index")
+            },
         }
         video_info = {
-            "video.height": height, "video.width": width, "video.codec": stream.codec, "video.pix_fmt": stream.pix_fmt,
-            "video.is_depth_map": False, "video.fps": int(fps), "video.channels": 3, "has_audio": False,
+            "video.height": height,
+            "video.width": width,
+            "video.codec": stream.codec,
+            "video.pix_fmt": stream.pix_fmt,
+            "video.is_depth_map": False,
+            "video.fps": int(fps),
+            "video.channels": 3,
+            "has_audio": False,
         }
         features = {
-            IMAGE_KEY: {"dtype": "video", "shape": [height, width, 3], "names": ["height", "width", "channels"], "info": video_info},
+            IMAGE_KEY: {
+                "dtype": "video",
+                "shape": [height, width, 3],
+                "names": ["height", "width", "channels"],
+                "info": video_info,
+            },
             "observation.state": {"dtype": "float32", "shape": [9], "names": STATE_NAMES},
             "action": {"dtype": "float32", "shape": [10], "names": ACTION_NAMES},
-            "timestamp": SCALAR, "frame_index": INDEX, "episode_index": INDEX, "index": INDEX, "task_index": INDEX,
+            "timestamp": SCALAR,
+            "frame_index": INDEX,
+            "episode_index": INDEX,
+            "index": INDEX,
+            "task_index": INDEX,
         }
         robots = kwargs.get("robots") or []
         info = {
-            "codebase_version": "v3.0", "robot_type": str(robots[0]).lower() if robots else None,
-            "total_episodes": len(lengths), "total_frames": n, "total_tasks": 1,
-            "chunks_size": 1000, "data_files_size_in_mb": 100, "video_files_size_in_mb": 200, "fps": int(fps),
-            "splits": {"train": f"0:{len(lengths)}"}, "data_path": DATA_PATH, "video_path": VIDEO_PATH, "features": features,
+            "codebase_version": "v3.0",
+            "robot_type": str(robots[0]).lower() if robots else None,
+            "total_episodes": len(lengths),
+            "total_frames": n,
+            "total_tasks": 1,
+            "chunks_size": 1000,
+            "data_files_size_in_mb": 100,
+            "video_files_size_in_mb": 200,
+            "fps": int(fps),
+            "splits": {"train": f"0:{len(lengths)}"},
+            "data_path": DATA_PATH,
+            "video_path": VIDEO_PATH,
+            "features": features,
         }
         (tmp / "meta/info.json").write_text(json.dumps(info, indent=4))
         (tmp / "meta/stats.json").write_text(json.dumps(stats, indent=4))
@@ -243,7 +301,12 @@ def _write_robomimic(config: DataConfig, path: Path, env_args: dict) -> None:
             demo = data.create_group(f"demo_{i}")
             demo.attrs["num_samples"] = length
             image = values["image"][:, ::-1] if flip else values["image"]
-            demo.create_dataset(f"obs/{DEFAULT_OBS_KEYS['image']}", data=np.ascontiguousarray(image), compression="gzip", compression_opts=4)
+            demo.create_dataset(
+                f"obs/{DEFAULT_OBS_KEYS['image']}",
+                data=np.ascontiguousarray(image),
+                compression="gzip",
+                compression_opts=4,
+            )
             for ours in ("eef_pos", "eef_quat", "gripper_qpos"):
                 demo.create_dataset(f"obs/{DEFAULT_OBS_KEYS[ours]}", data=values[ours])
             _write_next_obs(demo, length)

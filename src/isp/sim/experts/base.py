@@ -169,11 +169,14 @@ class WaypointExpert:
         pos1, rot1 = np.asarray(move.pos, dtype=np.float64), np.asarray(move.rot, dtype=np.float64)
         dist = float(np.linalg.norm(pos1 - self._pos))
         angle = rotation_angle(self._rot, rot1)
-        n = max(1, int(np.ceil(max(dist / (self.max_step_m * move.speed), angle / (self.max_step_rad * move.speed)) - 1e-9)))
+        n = max(
+            1, int(np.ceil(max(dist / (self.max_step_m * move.speed), angle / (self.max_step_rad * move.speed)) - 1e-9))
+        )
         pos0, rot0 = self._pos, self._rot
         self._gripper = move.gripper
         actions = [
-            pose_to_action(pos0 + (pos1 - pos0) * (i / n), slerp_matrix(rot0, rot1, i / n), move.gripper) for i in range(1, n + 1)
+            pose_to_action(pos0 + (pos1 - pos0) * (i / n), slerp_matrix(rot0, rot1, i / n), move.gripper)
+            for i in range(1, n + 1)
         ]
         actions += [actions[-1]] * move.settle
         self._pos, self._rot = pos1, rot1

@@ -65,7 +65,9 @@ class DrawerExpert(PrimitiveExpert):
     def drawer_frame(self) -> tuple[np.ndarray, np.ndarray]:
         """(origin (3,), rotation (3, 3)) of the drawer's body in the world."""
         task = self.task
-        return np.array(self.sim.data.body_xpos[task.drawer_body_id]), np.array(self.sim.data.body_xmat[task.drawer_body_id]).reshape(3, 3)
+        return np.array(self.sim.data.body_xpos[task.drawer_body_id]), np.array(
+            self.sim.data.body_xmat[task.drawer_body_id]
+        ).reshape(3, 3)
 
     def in_drawer_frame(self, point: np.ndarray) -> np.ndarray:
         """(3,) a world point in the drawer's frame."""
@@ -93,7 +95,9 @@ class DrawerExpert(PrimitiveExpert):
             yield Move(self.target[0] + [0.0, 0.0, self.handle_approach], rot, OPEN, settle=4)
             yield from self.grasp(locate, approach=self.handle_approach)
 
-    def descend_onto(self, point: np.ndarray, rot: np.ndarray, gripper: float, servo_iterations: int, max_steps: int, tol: float) -> Iterator[Move]:
+    def descend_onto(
+        self, point: np.ndarray, rot: np.ndarray, gripper: float, servo_iterations: int, max_steps: int, tol: float
+    ) -> Iterator[Move]:
         """``handle_approach`` above ``point``, servo over it, descend keeping the servo's horizontal
         correction, and wait until the hand is still (``max_steps``, ``tol`` as in ``wait_still``)."""
         above = point + [0.0, 0.0, self.handle_approach]

@@ -34,7 +34,15 @@ from isp.sim.experts.base import (
     wrap,
     yaw_of,
 )
-from isp.sim.experts.cabinet import BOTTOM_TOP, INTERIOR_BACK, INTERIOR_FRONT, INTERIOR_HALF_WIDTH, ROOF_FRONT, WALL_TOP, DrawerExpert
+from isp.sim.experts.cabinet import (
+    BOTTOM_TOP,
+    INTERIOR_BACK,
+    INTERIOR_FRONT,
+    INTERIOR_HALF_WIDTH,
+    ROOF_FRONT,
+    WALL_TOP,
+    DrawerExpert,
+)
 
 
 class HammerCleanupExpert(DrawerExpert):
@@ -160,7 +168,9 @@ class HammerCleanupExpert(DrawerExpert):
         """The hammer's origin within the drawer's inside (drawer frame), below its walls' tops."""
         pos, _ = self.hammer_pose()
         local = self.in_drawer_frame(pos)
-        return bool(abs(local[0]) < INTERIOR_HALF_WIDTH and INTERIOR_FRONT < local[1] < INTERIOR_BACK and local[2] < WALL_TOP)
+        return bool(
+            abs(local[0]) < INTERIOR_HALF_WIDTH and INTERIOR_FRONT < local[1] < INTERIOR_BACK and local[2] < WALL_TOP
+        )
 
     # -------------------------------------------------------------- plan
     def plan(self) -> Iterator[Move]:

@@ -62,7 +62,11 @@ class PickPlaceExpert(PrimitiveExpert):
         boxes = []
         bins = {model.body_name2id(name) for name in ("bin1", "bin2")}
         for geom in range(model.ngeom):
-            if model.geom_bodyid[geom] in bins and model.geom_type[geom] == mujoco.mjtGeom.mjGEOM_BOX and (model.geom_contype[geom] or model.geom_conaffinity[geom]):
+            if (
+                model.geom_bodyid[geom] in bins
+                and model.geom_type[geom] == mujoco.mjtGeom.mjGEOM_BOX
+                and (model.geom_contype[geom] or model.geom_conaffinity[geom])
+            ):
                 half = np.abs(data.geom_xmat[geom].reshape(3, 3)) @ model.geom_size[geom]
                 boxes.append((data.geom_xpos[geom] - half, data.geom_xpos[geom] + half))
         for obj in self.env.robosuite_env.objects:
@@ -119,7 +123,10 @@ class PickPlaceExpert(PrimitiveExpert):
             return self.hand_overlap(point, self.approach_rotation(point, yaw), boxes)
 
         # clearance first (to 5 mm), then the smaller turn from the current and from the initial yaw
-        yaw = min(candidates, key=lambda y: (round(overlap(y) / 0.005), abs(y - reference) + 0.5 * abs(wrap(y - self._initial_yaw))))
+        yaw = min(
+            candidates,
+            key=lambda y: (round(overlap(y) / 0.005), abs(y - reference) + 0.5 * abs(wrap(y - self._initial_yaw))),
+        )
         raise_by = overlap(yaw)
         if raise_by > 0.0:
             point[2] = min(point[2] + raise_by + 0.003, top - self.min_grasp_depth)
@@ -154,7 +161,9 @@ class PickPlaceExpert(PrimitiveExpert):
         if np.linalg.norm(centre - base) <= self.place_reach:
             return centre
         lo, hi = np.asarray(self.BOXES[name][0]), np.asarray(self.BOXES[name][1])
-        margin = 0.01 + float(np.hypot(*np.maximum(-lo[:2], hi[:2]))) + self.place_margin  # wall half-thickness + object radius
+        margin = (
+            0.01 + float(np.hypot(*np.maximum(-lo[:2], hi[:2]))) + self.place_margin
+        )  # wall half-thickness + object radius
         nearest = np.clip(base, low + margin, high - margin)
         for t in np.linspace(0.0, 1.0, 21):
             goal = centre + t * (nearest - centre)

@@ -55,7 +55,9 @@ class PrimitiveExpert(WaypointExpert):
 
     max_correction = 0.04  # m
 
-    def servo(self, pos: np.ndarray, rot: np.ndarray, gripper: float, iterations: int = 2, settle: int = 2) -> Iterator[Move]:
+    def servo(
+        self, pos: np.ndarray, rot: np.ndarray, gripper: float, iterations: int = 2, settle: int = 2
+    ) -> Iterator[Move]:
         """Correct the command by the measured horizontal tracking error until the grip site itself is
         over ``pos`` (height is left to the command: contacts make the vertical error meaningless)."""
         for _ in range(iterations):
@@ -204,7 +206,13 @@ class PrimitiveExpert(WaypointExpert):
         return best
 
     def carry(
-        self, body: str, goal: np.ndarray, goal_yaw: float | None = None, order: int = 0, speed: float = 1.0, settle: int = 2
+        self,
+        body: str,
+        goal: np.ndarray,
+        goal_yaw: float | None = None,
+        order: int = 0,
+        speed: float = 1.0,
+        settle: int = 2,
     ) -> Iterator[Move]:
         """Move the grasped object's origin to ``goal`` (3,) with its yaw at ``goal_yaw`` modulo
         2 pi / order (None or order 0: keep the yaw), by turning hand and object together about z.
@@ -245,7 +253,9 @@ class PrimitiveExpert(WaypointExpert):
         yield Move(pos, rot, OPEN, settle=self.open_steps)
         yield Move(pos + [0.0, 0.0, retreat], rot, OPEN, settle=2)
 
-    def place(self, body: str, goal: np.ndarray, goal_yaw: float | None, order: int, hover: float, carry_z: float) -> Iterator[Move]:
+    def place(
+        self, body: str, goal: np.ndarray, goal_yaw: float | None, order: int, hover: float, carry_z: float
+    ) -> Iterator[Move]:
         """Lift to ``carry_z``, go over ``goal`` at ``hover`` above it, refine, descend slowly, release."""
         yield from self.lift_to(carry_z)
         above = goal + [0.0, 0.0, hover]

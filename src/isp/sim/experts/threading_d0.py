@@ -69,7 +69,9 @@ class ThreadingExpert(PrimitiveExpert):
 
         yield from self.grasp(locate)
 
-    def move_bar(self, tip_goal: np.ndarray, direction_goal: np.ndarray, speed: float = 1.0, settle: int = 2) -> Iterator[Move]:
+    def move_bar(
+        self, tip_goal: np.ndarray, direction_goal: np.ndarray, speed: float = 1.0, settle: int = 2
+    ) -> Iterator[Move]:
         """Move hand and needle rigidly so the bar's tip goes to ``tip_goal`` and its direction (tip ->
         handle) to ``direction_goal``; the hand's current tracking error is added to the command."""
         tip, _, direction = self.needle()
@@ -85,7 +87,10 @@ class ThreadingExpert(PrimitiveExpert):
         ring, axis = self.hole()
         tip, _, direction = self.needle()
         rel = tip - ring
-        return float(np.linalg.norm(rel - (rel @ axis) * axis) + 0.12 * rotation_angle(np.eye(3), _rotation_between(direction, axis)))
+        return float(
+            np.linalg.norm(rel - (rel @ axis) * axis)
+            + 0.12 * rotation_angle(np.eye(3), _rotation_between(direction, axis))
+        )
 
     def plan(self) -> Iterator[Move]:
         yield from self.grasp_handle()

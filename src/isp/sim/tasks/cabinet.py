@@ -81,12 +81,28 @@ class CabinetObject(CompositeBodyObject):
     def __init__(self, name: str = "CabinetObject"):
         identity = (1.0, 0.0, 0.0, 0.0)
         red, light = textured("WoodRed", "cabinet_wood"), textured("WoodLight", "handle_wood")
-        housing = composite("housing", [(n, "box", s, p, identity, red) for n, s, p in self.HOUSING_BOXES], half=self.HOUSING_HALF)
+        housing = composite(
+            "housing", [(n, "box", s, p, identity, red) for n, s, p in self.HOUSING_BOXES], half=self.HOUSING_HALF
+        )
         bar = self.HANDLE_POS
         standoff_y = bar[1] + STANDOFF_HALF_LENGTH  # the stand-offs run from the bar back to the front panel
         handle = [
-            ("handle_left", "cylinder", (HANDLE_RADIUS, STANDOFF_HALF_LENGTH), (-STANDOFF_X, standoff_y, bar[2]), _ALONG_Y, light),
-            ("handle_right", "cylinder", (HANDLE_RADIUS, STANDOFF_HALF_LENGTH), (STANDOFF_X, standoff_y, bar[2]), _ALONG_Y, light),
+            (
+                "handle_left",
+                "cylinder",
+                (HANDLE_RADIUS, STANDOFF_HALF_LENGTH),
+                (-STANDOFF_X, standoff_y, bar[2]),
+                _ALONG_Y,
+                light,
+            ),
+            (
+                "handle_right",
+                "cylinder",
+                (HANDLE_RADIUS, STANDOFF_HALF_LENGTH),
+                (STANDOFF_X, standoff_y, bar[2]),
+                _ALONG_Y,
+                light,
+            ),
             ("handle_bar", "cylinder", (HANDLE_RADIUS, HANDLE_HALF_LENGTH), bar, _ALONG_X, light),
         ]
         drawer = composite(
@@ -112,7 +128,9 @@ class CabinetObject(CompositeBodyObject):
             body_joints={drawer.root_body: [slide]},
         )
         body = find_elements(root=self._obj, tags="body", attribs={"name": self.drawer_body}, return_first=True)
-        body.insert(0, new_element("inertial", name=None, pos="0 0 0", mass=str(DRAWER_MASS), diaginertia="0.05 0.05 0.05"))
+        body.insert(
+            0, new_element("inertial", name=None, pos="0 0 0", mass=str(DRAWER_MASS), diaginertia="0.05 0.05 0.05")
+        )
 
     @property
     def drawer_body(self) -> str:
@@ -188,7 +206,6 @@ class CabinetTask(TabletopTask):
         else:
             super().place(obj, pos, quat)
 
-
     def _setup_references(self) -> None:
         super()._setup_references()
         model = self.sim.model
@@ -225,7 +242,9 @@ class CabinetTask(TabletopTask):
     def set_cabinet_pose(self, pose: np.ndarray) -> None:
         pose = np.array(pose, dtype=np.float64)
         if pose.shape != (4,) or not np.all(np.isfinite(pose)):
-            raise ConfigError(f"{type(self).__name__} cabinet_pose: expected a finite (4,) [x, y, z, yaw], got shape {pose.shape}")
+            raise ConfigError(
+                f"{type(self).__name__} cabinet_pose: expected a finite (4,) [x, y, z, yaw], got shape {pose.shape}"
+            )
         self._cabinet_pose = pose
         set_yaw_pose(self.sim.model, self.cabinet_body_id, pose)
         self.sim.forward()
@@ -236,7 +255,9 @@ class CabinetTask(TabletopTask):
 
     def set_episode_task_state(self, state: dict[str, np.ndarray]) -> None:
         if set(state) != {"cabinet_pose"}:
-            raise ConfigError(f"{type(self).__name__} task state needs exactly 'cabinet_pose', got keys {sorted(state)}")
+            raise ConfigError(
+                f"{type(self).__name__} task state needs exactly 'cabinet_pose', got keys {sorted(state)}"
+            )
         self.set_cabinet_pose(state["cabinet_pose"])
 
     def drawer_closed(self) -> bool:

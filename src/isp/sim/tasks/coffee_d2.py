@@ -87,7 +87,9 @@ class PodHolderObject(CompositeObject):
             )
             for k, angle in enumerate(2 * np.pi * np.arange(HOLDER_WALLS) / HOLDER_WALLS)
         ]
-        geoms.append(("floor", "cylinder", (HOLDER_INNER, HOLDER_FLOOR_HALF), (0.0, 0.0, HOLDER_FLOOR_Z), identity, material))
+        geoms.append(
+            ("floor", "cylinder", (HOLDER_INNER, HOLDER_FLOOR_HALF), (0.0, 0.0, HOLDER_FLOOR_Z), identity, material)
+        )
         super().__init__(
             name=name,
             total_size=(HOLDER_OUTER, HOLDER_OUTER, HOLDER_HALF_HEIGHT),
@@ -126,7 +128,9 @@ class CoffeeMachineObject(CompositeBodyObject):
             half=MACHINE_HALF,
             density=MACHINE_DENSITY,
         )
-        lid = composite("lid", [("lid", "box", LID_HALF, (0.0, 0.0, 0.0), identity, silver)], half=LID_HALF, density=MACHINE_DENSITY)
+        lid = composite(
+            "lid", [("lid", "box", LID_HALF, (0.0, 0.0, 0.0), identity, silver)], half=LID_HALF, density=MACHINE_DENSITY
+        )
         holder = PodHolderObject("pod_holder", red)
         hinge = {
             "name": "hinge",
@@ -235,7 +239,9 @@ class CoffeeMachineTask:
         """MimicGen's test: the pod's centre within (holder radius - pod radius) of the holder's axis,
         its bottom above the holder's bottom and its top below the lid's bottom face."""
         data = self.sim.data
-        pod, holder, lid = (np.array(data.body_xpos[b]) for b in (self.pod_body_id, self.holder_body_id, self.lid_body_id))
+        pod, holder, lid = (
+            np.array(data.body_xpos[b]) for b in (self.pod_body_id, self.holder_body_id, self.lid_body_id)
+        )
         centred = np.linalg.norm(pod[:2] - holder[:2]) <= HOLDER_OUTER - POD_RIM_RADIUS
         above_bottom = pod[2] - POD_HALF_HEIGHT > holder[2] - HOLDER_HALF_HEIGHT
         below_lid = pod[2] + POD_HALF_HEIGHT < lid[2] - LID_HALF[2]

@@ -67,7 +67,12 @@ class CoffeePreparation_D1(CoffeeMachineTask, CabinetTask):
         self.coffee_machine = CoffeeMachineObject("coffee_machine", base_front=BASE_FRONT)
         self.mug = MugObject("mug")
         self.cabinet = LongCabinetObject("CabinetObject")
-        return {"coffee_pod": self.coffee_pod, "coffee_machine": self.coffee_machine, "mug": self.mug, "cabinet": self.cabinet}
+        return {
+            "coffee_pod": self.coffee_pod,
+            "coffee_machine": self.coffee_machine,
+            "mug": self.mug,
+            "cabinet": self.cabinet,
+        }
 
     def placements(self) -> dict[str, Placement]:
         # MimicGen's order: the cabinet, the machine, the mug (the pod goes into the drawer afterwards)
@@ -96,7 +101,11 @@ class CoffeePreparation_D1(CoffeeMachineTask, CabinetTask):
         local = np.array([self.rng.uniform(*POD_X), self.rng.uniform(*POD_Y)])
         plate = np.array(self.sim.data.geom_xpos[self.drawer_bottom_geom_id])
         top = plate[2] + self.sim.model.geom_size[self.drawer_bottom_geom_id][2]
-        pos = [plate[0] + c * local[0] - s * local[1], plate[1] + s * local[0] + c * local[1], top + POD_HALF_HEIGHT + POD_LIFT]
+        pos = [
+            plate[0] + c * local[0] - s * local[1],
+            plate[1] + s * local[0] + c * local[1],
+            top + POD_HALF_HEIGHT + POD_LIFT,
+        ]
         quat = [np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)]
         self.sim.data.set_joint_qpos(self.coffee_pod.joints[0], np.concatenate([pos, quat]))
         self.sim.forward()

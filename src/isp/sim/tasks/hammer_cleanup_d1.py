@@ -38,7 +38,11 @@ class HammerCleanup_D1(CabinetTask):
 
     def make_objects(self) -> dict[str, MujocoObject]:
         self.hammer = HammerObject(
-            name="hammer", handle_length=(0.045, 0.05), handle_radius=(0.012, 0.012), head_density_ratio=1.0, rng=self.rng
+            name="hammer",
+            handle_length=(0.045, 0.05),
+            handle_radius=(0.012, 0.012),
+            head_density_ratio=1.0,
+            rng=self.rng,
         )
         self.cabinet = CabinetObject("CabinetObject")
         return {"hammer": self.hammer, "cabinet": self.cabinet}

@@ -65,7 +65,15 @@ from robosuite.utils.mjcf_utils import CustomMaterial, find_elements, new_elemen
 from robosuite.utils.observables import sensor
 
 from isp.errors import ConfigError
-from isp.sim.tasks.tabletop import Placement, TabletopTask, add_materials, composite_kwargs, set_yaw_pose, textured, yaw_pose
+from isp.sim.tasks.tabletop import (
+    Placement,
+    TabletopTask,
+    add_materials,
+    composite_kwargs,
+    set_yaw_pose,
+    textured,
+    yaw_pose,
+)
 
 IDENTITY = (1.0, 0.0, 0.0, 0.0)
 _ALONG_Y = (float(np.cos(np.pi / 4)), float(np.sin(np.pi / 4)), 0.0, 0.0)  # cylinder axis z -> y
@@ -99,8 +107,12 @@ SWITCH_PAD, SWITCH_PAD_Z = (0.0325, 0.0125), 0.08  # radius, half thickness (alo
 SWITCH_RANGE = (-0.3, 0.3)
 SWITCH_OFF = -0.3  # hinge at every reset
 SWITCH_DAMPING, SWITCH_FRICTIONLOSS = 0.1, 0.1
-SWITCH_INERTIAL = {"pos": "0.0296816 -0.00152345 0", "quat": "0.701072 0 0 0.713091", "mass": "0.243455",
-                   "diaginertia": "0.0913751 0.0521615 0.043714"}  # MimicGen's (the task zoo's)
+SWITCH_INERTIAL = {
+    "pos": "0.0296816 -0.00152345 0",
+    "quat": "0.701072 0 0 0.713091",
+    "mass": "0.243455",
+    "diaginertia": "0.0913751 0.0521615 0.043714",
+}  # MimicGen's (the task zoo's)
 SERVING_HALF, SERVING_Z = (0.07, 0.10, 0.001), 0.022
 FIXTURE_Z = {"stove": 0.895, "button": 0.895, "serving_region": 0.878}  # MimicGen's hard-coded heights
 SERVING_WITHIN = (0.05, 0.10, 0.05)  # pot origin to serving region origin, per axis
@@ -110,11 +122,33 @@ class Part(CompositeObject):
     """A CompositeObject of (name, type, size, position, quat, material) geoms about its origin, with
     MimicGen's footprint for the placement sampler (``radius``, ``bottom`` / ``top`` z offsets)."""
 
-    def __init__(self, name: str, geoms: list, half: tuple, radius: float, bottom: float, top: float,
-                 joints="default", sites=None, density: float = 1000.0, frictions=None, obj_types="all"):
+    def __init__(
+        self,
+        name: str,
+        geoms: list,
+        half: tuple,
+        radius: float,
+        bottom: float,
+        top: float,
+        joints="default",
+        sites=None,
+        density: float = 1000.0,
+        frictions=None,
+        obj_types="all",
+    ):
         self._radius, self._bottom_z, self._top_z = radius, bottom, top
-        super().__init__(**composite_kwargs(name, geoms, half, geom_frictions=frictions, density=density,
-                                            joints=joints, sites=sites, obj_types=obj_types))
+        super().__init__(
+            **composite_kwargs(
+                name,
+                geoms,
+                half,
+                geom_frictions=frictions,
+                density=density,
+                joints=joints,
+                sites=sites,
+                obj_types=obj_types,
+            )
+        )
         add_materials(self, geoms)
 
     @property
@@ -135,8 +169,16 @@ def make_pot(name: str = "PotObject") -> Part:
     geoms = [(n, "box", s, p, IDENTITY, steel) for n, s, p in POT_BOXES]
     frictions = [POT_BOTTOM_FRICTION] + [POT_FRICTION] * (len(POT_BOXES) - 1)
     # MimicGen's footprint radius (the task zoo's length * sqrt 2), bottom at the plate's underside
-    return Part(name, geoms, half=(0.057, 0.067, 0.0445), radius=0.015 * np.sqrt(2), bottom=POT_BOTTOM, top=0.087,
-                density=POT_DENSITY, frictions=frictions)
+    return Part(
+        name,
+        geoms,
+        half=(0.057, 0.067, 0.0445),
+        radius=0.015 * np.sqrt(2),
+        bottom=POT_BOTTOM,
+        top=0.087,
+        density=POT_DENSITY,
+        frictions=frictions,
+    )
 
 
 def make_stove(name: str = "Stove1") -> Part:
@@ -145,15 +187,22 @@ def make_stove(name: str = "Stove1") -> Part:
         ("base", "box", STOVE_HALF, (0.0, 0.0, 0.0), IDENTITY, metal),
         ("collision_burner", "box", BURNER_HALF, (0.0, 0.0, BURNER_Z), IDENTITY, burner),
     ]
-    site = {"name": "burner_on", "type": "cylinder", "pos": f"0 0 {BURNER_Z + 0.0011}",
-            "size": f"{BURNER_SITE_RADIUS} 0.0006", "rgba": "1 0 0 0"}
+    site = {
+        "name": "burner_on",
+        "type": "cylinder",
+        "pos": f"0 0 {BURNER_Z + 0.0011}",
+        "size": f"{BURNER_SITE_RADIUS} 0.0006",
+        "rgba": "1 0 0 0",
+    }
     return Part(name, geoms, half=(0.095, 0.095, 0.0225), radius=0.1, bottom=-0.02, top=0.02, joints=None, sites=[site])
 
 
 def make_serving_region(name: str = "ServingRegionRed") -> Part:
     red = textured("WoodRed", "serving_region")
     geoms = [("plate", "box", SERVING_HALF, (0.0, 0.0, SERVING_Z), IDENTITY, red)]
-    return Part(name, geoms, half=(0.07, 0.10, 0.023), radius=0.123, bottom=-0.3, top=0.3, joints=None, obj_types="visual")
+    return Part(
+        name, geoms, half=(0.07, 0.10, 0.023), radius=0.123, bottom=-0.3, top=0.3, joints=None, obj_types="visual"
+    )
 
 
 class ButtonObject(CompositeBodyObject):
@@ -161,15 +210,26 @@ class ButtonObject(CompositeBodyObject):
 
     def __init__(self, name: str = "Button1"):
         metal = textured("Metal", "button_metal")
-        base = Part("base", [("base", "cylinder", BUTTON_BASE, (0.0, 0.0, 0.0), IDENTITY, metal)],
-                    half=(0.04, 0.04, 0.02), radius=0.04, bottom=-0.02, top=0.02, joints=None)
+        base = Part(
+            "base",
+            [("base", "cylinder", BUTTON_BASE, (0.0, 0.0, 0.0), IDENTITY, metal)],
+            half=(0.04, 0.04, 0.02),
+            radius=0.04,
+            bottom=-0.02,
+            top=0.02,
+            joints=None,
+        )
         switch = Part(
             "switch",
             [
                 ("switch", "box", SWITCH_STEM_HALF, (0.0, 0.0, SWITCH_STEM_Z), IDENTITY, metal),
                 ("switch_pad", "cylinder", SWITCH_PAD, (0.0, 0.0, SWITCH_PAD_Z), _ALONG_Y, metal),
             ],
-            half=(0.0325, 0.0125, 0.0625), radius=0.0325, bottom=0.0, top=0.1125, joints=None,
+            half=(0.0325, 0.0125, 0.0625),
+            radius=0.0325,
+            bottom=0.0,
+            top=0.1125,
+            joints=None,
         )
         hinge = {
             "name": "hinge",
@@ -230,18 +290,28 @@ class Kitchen_D1(TabletopTask):
 
     def make_objects(self) -> dict[str, MujocoObject]:
         material = CustomMaterial(
-            texture="Bread", tex_name="bread", mat_name="bread_mat", tex_attrib={"type": "cube"},
+            texture="Bread",
+            tex_name="bread",
+            mat_name="bread_mat",
+            tex_attrib={"type": "cube"},
             mat_attrib={"texrepeat": "3 3", "specular": "0.4", "shininess": "0.1"},
         )
-        self.bread = BoxObject(name="cube_bread", size=list(BREAD_HALF), rgba=[1, 0, 0, 1], material=material, density=BREAD_DENSITY)
+        self.bread = BoxObject(
+            name="cube_bread", size=list(BREAD_HALF), rgba=[1, 0, 0, 1], material=material, density=BREAD_DENSITY
+        )
         self.pot = make_pot()
         self.stove = make_stove()
         self.button = ButtonObject()
         self.serving_region = make_serving_region()
         self._fixture_pose = {name: np.zeros(4) for name in self.FIXTURES}
         self._cooked = False
-        return {"bread": self.bread, "pot": self.pot, "stove": self.stove, "button": self.button,
-                "serving_region": self.serving_region}
+        return {
+            "bread": self.bread,
+            "pot": self.pot,
+            "stove": self.stove,
+            "button": self.button,
+            "serving_region": self.serving_region,
+        }
 
     def placements(self) -> dict[str, Placement]:
         # MimicGen's order and ranges; the fixtures' heights are replaced by FIXTURE_Z
@@ -257,7 +327,9 @@ class Kitchen_D1(TabletopTask):
         """Free objects on their joints; the fixed bodies in the model, at MimicGen's heights."""
         for name in self.FIXTURES:
             if obj is self.objects[name]:
-                self.set_fixture_pose(name, np.array([pos[0], pos[1], FIXTURE_Z[name], 2 * np.arctan2(quat[3], quat[0])]))
+                self.set_fixture_pose(
+                    name, np.array([pos[0], pos[1], FIXTURE_Z[name], 2 * np.arctan2(quat[3], quat[0])])
+                )
                 return
         super().place(obj, pos, quat)
 
@@ -354,10 +426,15 @@ class Kitchen_D1(TabletopTask):
 
     def pot_on_stove(self) -> bool:
         """MimicGen's test: the pot's bottom plate touches the burner plate."""
-        return bool(self.check_contact(self.pot.naming_prefix + "body_0", self.stove.naming_prefix + "collision_burner"))
+        return bool(
+            self.check_contact(self.pot.naming_prefix + "body_0", self.stove.naming_prefix + "collision_burner")
+        )
 
     def pot_in_serving_region(self) -> bool:
-        offset = np.abs(np.array(self.sim.data.body_xpos[self.serving_body_id]) - np.array(self.sim.data.body_xpos[self.pot_body_id]))
+        offset = np.abs(
+            np.array(self.sim.data.body_xpos[self.serving_body_id])
+            - np.array(self.sim.data.body_xpos[self.pot_body_id])
+        )
         return bool(np.all(offset < SERVING_WITHIN))
 
     def _check_success(self) -> bool:

@@ -60,8 +60,22 @@ class MugObject(CompositeObject):
         geoms = [
             ("body", "cylinder", (MUG_RADIUS, MUG_HALF_HEIGHT), (0.0, 0.0, 0.0), ceramic, "all"),
             ("inside", "cylinder", (MUG_RADIUS - MUG_WALL, 0.0005), (0.0, 0.0, MUG_HALF_HEIGHT), dark, "visual"),
-            ("handle_top", "box", (stub_half, HANDLE_HALF_THICKNESS, HANDLE_HALF_THICKNESS), (HANDLE_REACH - stub_half, 0.0, HANDLE_SPAN), ceramic, "all"),
-            ("handle_bottom", "box", (stub_half, HANDLE_HALF_THICKNESS, HANDLE_HALF_THICKNESS), (HANDLE_REACH - stub_half, 0.0, -HANDLE_SPAN), ceramic, "all"),
+            (
+                "handle_top",
+                "box",
+                (stub_half, HANDLE_HALF_THICKNESS, HANDLE_HALF_THICKNESS),
+                (HANDLE_REACH - stub_half, 0.0, HANDLE_SPAN),
+                ceramic,
+                "all",
+            ),
+            (
+                "handle_bottom",
+                "box",
+                (stub_half, HANDLE_HALF_THICKNESS, HANDLE_HALF_THICKNESS),
+                (HANDLE_REACH - stub_half, 0.0, -HANDLE_SPAN),
+                ceramic,
+                "all",
+            ),
             (
                 "handle_bar",
                 "box",

@@ -18,8 +18,12 @@ class StackThree_D1(Stack_D1):
         super()._load_model()
         tex = {"type": "cube"}
         mat = {"texrepeat": "1 1", "specular": "0.4", "shininess": "0.1"}
-        bluewood = CustomMaterial(texture="WoodBlue", tex_name="bluewood", mat_name="bluewood_mat", tex_attrib=tex, mat_attrib=mat)
-        self.cubeC = BoxObject(name="cubeC", size_min=[0.02] * 3, size_max=[0.02] * 3, rgba=[0, 0, 1, 1], material=bluewood)
+        bluewood = CustomMaterial(
+            texture="WoodBlue", tex_name="bluewood", mat_name="bluewood_mat", tex_attrib=tex, mat_attrib=mat
+        )
+        self.cubeC = BoxObject(
+            name="cubeC", size_min=[0.02] * 3, size_max=[0.02] * 3, rgba=[0, 0, 1, 1], material=bluewood
+        )
         self.placement_initializer.add_objects(self.cubeC)
         self.model.merge_objects([self.cubeC])
 

@@ -80,7 +80,9 @@ def add_materials(obj: CompositeObject, geoms: list[Geom]) -> None:
         obj.append_material(material)
 
 
-def composite(name: str, geoms: list[Geom], half: tuple, sites: list[dict] | None = None, density: float = 100.0) -> CompositeObject:
+def composite(
+    name: str, geoms: list[Geom], half: tuple, sites: list[dict] | None = None, density: float = 100.0
+) -> CompositeObject:
     """A jointless CompositeObject of (name, type, size, position, quat (wxyz), material) geoms,
     positions about its centre, ``half`` its bounding box's half size."""
     obj = CompositeObject(**composite_kwargs(name, geoms, half, density=density, joints=None, sites=sites))
@@ -154,7 +156,9 @@ class TabletopTask(ManipulationEnv):
         super()._load_model()
         robot = self.robots[0].robot_model
         robot.set_base_xpos(robot.base_xpos_offset["table"](self.table_full_size[0]))
-        arena = TableArena(table_full_size=self.table_full_size, table_friction=self.table_friction, table_offset=self.table_offset)
+        arena = TableArena(
+            table_full_size=self.table_full_size, table_friction=self.table_friction, table_offset=self.table_offset
+        )
         arena.set_origin([0, 0, 0])
         self.objects = self.make_objects()
         self.placement_initializer = SequentialCompositeSampler(name="ObjectSampler")
@@ -175,7 +179,9 @@ class TabletopTask(ManipulationEnv):
                 )
             )
         self.model = ManipulationTask(
-            mujoco_arena=arena, mujoco_robots=[r.robot_model for r in self.robots], mujoco_objects=list(self.objects.values())
+            mujoco_arena=arena,
+            mujoco_robots=[r.robot_model for r in self.robots],
+            mujoco_objects=list(self.objects.values()),
         )
 
     def _setup_references(self) -> None:

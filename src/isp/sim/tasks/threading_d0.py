@@ -41,13 +41,19 @@ class _Geoms:
         self.material = material
         self.args: dict[str, list] = {
             key: []
-            for key in ("geom_types", "geom_sizes", "geom_locations", "geom_quats", "geom_names", "geom_materials", "geom_frictions")
+            for key in (
+                "geom_types",
+                "geom_sizes",
+                "geom_locations",
+                "geom_quats",
+                "geom_names",
+                "geom_materials",
+                "geom_frictions",
+            )
         }
 
     def add(self, name: str, kind: str, size, pos, quat=(1.0, 0.0, 0.0, 0.0), friction=None) -> None:
-        for key, value in zip(
-            self.args, (kind, tuple(size), tuple(pos), tuple(quat), name, self.material, friction)
-        ):
+        for key, value in zip(self.args, (kind, tuple(size), tuple(pos), tuple(quat), name, self.material, friction)):
             self.args[key].append(value)
 
 
@@ -66,7 +72,12 @@ class NeedleObject(CompositeObject):
         geoms.add("needle", "box", self.BAR_HALF, self.BAR_POS, friction=LOW_FRICTION)
         geoms.add("handle", "box", self.HANDLE_HALF, self.HANDLE_POS)
         super().__init__(
-            name=name, total_size=self.TOTAL_HALF, density=100.0, locations_relative_to_center=True, obj_types="all", **geoms.args
+            name=name,
+            total_size=self.TOTAL_HALF,
+            density=100.0,
+            locations_relative_to_center=True,
+            obj_types="all",
+            **geoms.args,
         )
         self.append_material(textured("WoodDark", "darkwood"))
 
@@ -85,7 +96,9 @@ class RingTripodObject(CompositeObject):
     def __init__(self, name: str):
         self._name = name
         geoms = _Geoms("lightwood_mat")
-        self.ring_half_size = np.array([self.CELL_HALF[0], self.GRID * self.CELL_HALF[1], self.GRID * self.CELL_HALF[2]])
+        self.ring_half_size = np.array(
+            [self.CELL_HALF[0], self.GRID * self.CELL_HALF[1], self.GRID * self.CELL_HALF[2]]
+        )
         self.num_ring_geoms = 0
         for k in range(self.GRID):  # rows along z
             for j in range(self.GRID):  # columns along y

@@ -103,10 +103,16 @@ class ThreePieceAssembly_D0(TabletopTask):
 
     def placements(self) -> dict[str, Placement]:
         piece = Placement(
-            x=(-self.PIECE_RANGE, self.PIECE_RANGE), y=(-self.PIECE_RANGE, self.PIECE_RANGE),
-            rotation=(self.PIECE_YAW, self.PIECE_YAW), z_offset=0.001,
+            x=(-self.PIECE_RANGE, self.PIECE_RANGE),
+            y=(-self.PIECE_RANGE, self.PIECE_RANGE),
+            rotation=(self.PIECE_YAW, self.PIECE_YAW),
+            z_offset=0.001,
         )
-        return {"base": Placement(x=(0.0, 0.0), y=(0.0, 0.0), rotation=(0.0, 0.0), z_offset=0.001), "piece_1": piece, "piece_2": piece}
+        return {
+            "base": Placement(x=(0.0, 0.0), y=(0.0, 0.0), rotation=(0.0, 0.0), z_offset=0.001),
+            "piece_1": piece,
+            "piece_2": piece,
+        }
 
     def _check_first_piece_is_assembled(self) -> bool:
         """Piece 1 within ``XY_THRESHOLD`` of the base in x-y and not grasped."""
@@ -126,11 +132,13 @@ class ThreePieceAssembly_D0(TabletopTask):
         )
 
     def _get_partial_task_metrics(self) -> dict[str, bool]:
-        return {"first_piece_assembled": self._check_first_piece_is_assembled(), "task": self._check_second_piece_is_assembled()}
+        return {
+            "first_piece_assembled": self._check_first_piece_is_assembled(),
+            "task": self._check_second_piece_is_assembled(),
+        }
 
     def _check_success(self) -> bool:
         return self._check_second_piece_is_assembled()
 
 
 __all__ = ["ThreePieceAssembly_D0", "block_object"]
-
