@@ -14,8 +14,9 @@ import torch
 
 import isp
 from isp.cli import main
-from isp.errors import CheckpointError
+from isp.errors import CheckpointError, ConfigError
 from isp.policies.frame_rotation import parse_frame_rotation, rotation_file_name
+from isp.train.checkpoint_eval import set_sampler
 from isp.train.cli_eval import resolve_checkpoint
 
 HORIZON = 6
@@ -128,3 +129,50 @@ def test_frame_rotation_through_the_cli_in_one_and_two_workers(checkpoint, capsy
     assert videos["z:45 x1"].shape == videos["z:45 x2"].shape == (HORIZON + 1, 336, 672, 3)
     assert np.abs(videos["z:45 x1"] - videos["z:45 x2"]).mean() < 1.0
     assert np.abs(videos["z:45 x1"] - videos["x:90,y:90 x1"]).mean() > 5.0  # the comparison tells episodes apart
+
+
+@pytest.mark.parametrize(
+    "spec, message",
+    [
+        ("ddim:0", "expected NAME or NAME:STEPS with STEPS >= 1"),
+        ("ddim:x", "expected NAME or NAME:STEPS"),
+        (":4", "expected NAME or NAME:STEPS"),
+        ("euler:2", "a policy trained with objective 'diffusion' samples with one of ddim, ddpm"),
+    ],
+)
+def test_a_wrong_sampler_is_one_line_before_any_simulator(checkpoint, capsys, spec, message):
+    argv = ["eval", "--checkpoint", str(checkpoint), "--sampler", spec, "--episodes", "1", "--no-progress"]
+    assert main(argv) == 2
+    captured = capsys.readouterr()
+    assert message in captured.err and "[eval] isp_so2 on" not in captured.out
+
+
+def test_a_policy_without_a_sampler_refuses_one():
+    policy = isp.make_policy("act", "tiny")
+    with pytest.raises(ConfigError, match="a act policy has no sampler to choose"):
+        set_sampler(policy, "ddim:4")
+
+
+@pytest.mark.slow
+def test_sampler_through_the_cli_in_one_and_two_workers(checkpoint, capsys):
+    """``--sampler`` reaches the policy in-process and in spawned workers: DDIM at the checkpoint's own
+    2 steps films the same episode as no option, DDIM at 1 step another one, in 1 worker and in 2."""
+    videos, results = {}, {}
+    for label, sampler, workers in (
+        ("own", None, 1),
+        ("ddim2", "ddim:2", 1),
+        ("ddim1", "ddim:1", 1),
+        ("ddim1 x2", "ddim:1", 2),
+    ):
+        out = checkpoint.parent / f"sampler-{label.replace(' ', '-')}"
+        argv = ["eval", "--checkpoint", str(checkpoint), "--episodes", "1", "--workers", str(workers)]
+        argv += ["--video", "1", "--no-progress", "--out", str(out)] + (
+            [] if sampler is None else ["--sampler", sampler]
+        )
+        assert main(argv) == 0
+        capsys.readouterr()
+        results[label], videos[label] = json.loads((out / "results.json").read_text()), _video(out)
+    assert "sampler" not in results["own"] and results["ddim1 x2"]["sampler"] == "ddim:1"
+    assert np.abs(videos["own"] - videos["ddim2"]).mean() < 1.0
+    assert np.abs(videos["ddim1"] - videos["ddim1 x2"]).mean() < 1.0
+    assert np.abs(videos["own"] - videos["ddim1"]).mean() > 2.0  # one step samples other actions

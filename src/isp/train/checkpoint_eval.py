@@ -34,6 +34,8 @@ class CheckpointAgentFactory:
     ``threads`` bounds torch's intra-op threads in the worker (several workers share the cores).
     ``frame_rotation`` (9 floats, a row-major rotation g) drives the agent in the world frame rotated
     by g about the policy's workspace centre (:class:`~isp.policies.frame_rotation.FrameRotatedAgent`).
+    ``sampler`` ('ddim:16', 'euler:2', ...) replaces the sampler the checkpoint was saved with
+    (:func:`set_sampler`).
     """
 
     checkpoint: str
@@ -41,11 +43,14 @@ class CheckpointAgentFactory:
     expected_policy: str | None = None
     threads: int | None = None
     frame_rotation: tuple[float, ...] | None = None
+    sampler: str | None = None
 
     def __call__(self) -> Agent:
         if self.threads is not None:
             torch.set_num_threads(self.threads)
         policy = load_policy(self.checkpoint, expected_policy=self.expected_policy, map_location=self.device)
+        if self.sampler is not None:
+            set_sampler(policy, self.sampler)
         agent = episode_seeded_agent(policy, self.device, checkpoint_camera(self.checkpoint))
         return in_rotated_frame(agent, self.frame_rotation)
 
@@ -62,6 +67,23 @@ class LoadedAgentFactory:
 
     def __call__(self) -> Agent:
         return in_rotated_frame(episode_seeded_agent(self.policy, self.device, self.camera), self.frame_rotation)
+
+
+def parse_sampler(spec: str) -> tuple[str, int | None]:
+    """'ddim:16' -> ("ddim", 16); 'euler' -> ("euler", None), the policy's default step count."""
+    name, _, steps = spec.partition(":")
+    if not name or (steps and not (steps.isdigit() and int(steps) >= 1)):
+        raise ConfigError(f"sampler {spec!r}: expected NAME or NAME:STEPS with STEPS >= 1, e.g. 'ddim:16' or 'euler:2'")
+    return name, int(steps) if steps else None
+
+
+def set_sampler(policy: Policy, spec: str) -> None:
+    """Sample ``policy`` with ``spec`` ('ddim:16', 'ddpm:100', 'euler:2', 'midpoint:4'): a diffusion
+    policy takes ddim or ddpm, a flow-matching one euler or midpoint; anything else is a ConfigError."""
+    name, steps = parse_sampler(spec)
+    if not hasattr(policy, "set_sampler"):
+        raise ConfigError(f"sampler {spec!r}: a {policy.name} policy has no sampler to choose (it acts in one pass)")
+    policy.set_sampler(name, steps)
 
 
 def episode_seeded_agent(policy: Policy, device: str, camera: CameraPipeline) -> PolicyAgent:
@@ -175,6 +197,7 @@ def evaluate_checkpoint(
     device: str = "cpu",
     expected_policy: str | None = None,
     frame_rotation: np.ndarray | None = None,
+    sampler: str | None = None,
     **kwargs: Any,
 ) -> dict[str, Any]:
     """:func:`evaluate_agent` with the policy of ``checkpoint``: loaded here (a broken checkpoint fails
@@ -183,9 +206,12 @@ def evaluate_checkpoint(
     ``frame_rotation`` (3, 3): run the episodes with the robot's world frame rotated by it (see
     :mod:`isp.policies.frame_rotation`); the summary then has ``frame_rotation`` (row-major) and
     ``frame_rotation_in_symmetry_group`` (whether the policy is equivariant to it, i.e. whether it
-    scores as unrotated up to sampling noise)."""
+    scores as unrotated up to sampling noise). ``sampler`` ('ddim:16', 'euler:2', ...): sample with
+    it instead of the checkpoint's own sampler; the summary then has ``sampler``."""
     checkpoint = Path(checkpoint)
     policy = load_policy(checkpoint, expected_policy=expected_policy, map_location=device)
+    if sampler is not None:
+        set_sampler(policy, sampler)  # a wrong name fails here, before any simulator starts
     name = policy.name
     rotation = None if frame_rotation is None else tuple(float(v) for v in np.asarray(frame_rotation).reshape(9))
     in_group = (
@@ -199,9 +225,16 @@ def evaluate_checkpoint(
         del policy
         threads = max(1, (os.cpu_count() or 1) // workers) if device == "cpu" else None  # workers share the cores
         factory = CheckpointAgentFactory(
-            str(checkpoint), device=device, expected_policy=name, threads=threads, frame_rotation=rotation
+            str(checkpoint),
+            device=device,
+            expected_policy=name,
+            threads=threads,
+            frame_rotation=rotation,
+            sampler=sampler,
         )
     summary = evaluate_agent(factory, name, task, episodes, workers=workers, device=device, **kwargs)
+    if sampler is not None:
+        summary["sampler"] = sampler
     if rotation is not None:
         summary["frame_rotation"] = list(rotation)
         summary["frame_rotation_in_symmetry_group"] = in_group

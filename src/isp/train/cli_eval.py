@@ -3,6 +3,7 @@
     isp eval --checkpoint runs/lift/checkpoints/latest --task lift --episodes 50 --workers 2 --video 2
     isp eval --checkpoint runs/lift            # a run directory: its best readable checkpoint (else latest)
     isp eval --checkpoint runs/lift --frame-rotation z:45   # the robot's world frame turned 45 deg
+    isp eval --checkpoint runs/lift --sampler ddim:8        # another sampler or step count
 
 Episode seeds are ``--seed, --seed + 1, ...`` (default 100000, the training rollouts' seeds).
 The task defaults to the one the checkpoint was trained for, with the dataset's camera set-up.
@@ -42,6 +43,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="SPEC",
         help="run with the robot's world frame rotated by SPEC: 'z:90', 'x:30,z:45' (in that order), "
         "'quat:x,y,z,w' or 'i60:K' (element K of I60); the simulator is untouched",
+    )
+    parser.add_argument(
+        "--sampler",
+        default=None,
+        metavar="NAME[:STEPS]",
+        help="sample with NAME and STEPS instead of the checkpoint's own sampler: 'ddim:16' or 'ddpm:100' "
+        "(diffusion), 'euler:2' or 'midpoint:4' (flow matching)",
     )
     parser.add_argument("--out", default=None, help="results directory")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -95,7 +103,7 @@ def resolve_task(metadata: dict, task: str | None) -> str:
 
 def run(args: argparse.Namespace) -> int:
     from isp.policies.frame_rotation import parse_frame_rotation, rotation_file_name
-    from isp.train.checkpoint_eval import evaluate_checkpoint, write_results
+    from isp.train.checkpoint_eval import evaluate_checkpoint, parse_sampler, write_results
 
     for name in ("episodes", "workers"):
         if getattr(args, name) < 1:
@@ -103,12 +111,16 @@ def run(args: argparse.Namespace) -> int:
     if args.video < 0:
         raise ConfigError(f"--video must be >= 0, got {args.video}")
     rotation = None if args.frame_rotation is None else parse_frame_rotation(args.frame_rotation)
+    if args.sampler is not None:
+        parse_sampler(args.sampler)  # a malformed spec fails before the checkpoint is read
     checkpoint = resolve_checkpoint(Path(args.checkpoint))
     payload = read_checkpoint(checkpoint)
     metadata = payload.get("metadata", {})
     task = resolve_task(metadata, args.task)
     env_kwargs = dict(metadata.get("eval_env") or {}) if task == metadata.get("task") else {}
     suffix = "" if args.frame_rotation is None else "-frame-" + rotation_file_name(args.frame_rotation)
+    if args.sampler is not None:
+        suffix += "-sampler-" + args.sampler.replace(":", "")
     if args.out is not None:
         out = Path(args.out)
     elif checkpoint.parent.name == "checkpoints":
@@ -134,6 +146,7 @@ def run(args: argparse.Namespace) -> int:
         video_root=out,
         progress=not args.no_progress,
         frame_rotation=rotation,
+        sampler=args.sampler,
     )
     write_results(out / RESULTS_FILE, summary, checkpoint)
     print(json.dumps({k: summary[k] for k in ("task", "episodes", "eval/success_rate", "eval/mean_length", "videos")}))
