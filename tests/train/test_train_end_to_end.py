@@ -49,6 +49,7 @@ def test_train_checkpoint_load_predict_eval(tmp_path, capsys):
     out = capsys.readouterr().out
     assert code == 0, out[-3000:]
     assert "evaluation on 'lift'" in out and "success rate" in out
+    assert "the policy sees 44x44 crops of the 48x48 camera images: random crops in training" in out
 
     config = json.loads((run_dir / "config.json").read_text())
     assert config["policy"] == "isp_so2" and config["preset"] == "tiny" and config["train"]["max_steps"] == 2

@@ -166,6 +166,14 @@ class Trainer:
         self.plan = plan_steps(tc, self.data.n_demos, len(self.train_loader))
         self.learner = build_learner(self.config, self.data, self.device, self.plan.total_steps)
         say(f"[train] policy {self.config.policy}: {self.learner.n_parameters:,} parameters on {self.device}")
+        camera_hw = tuple(self.data.train.store.arrays["image"].shape[-2:])
+        policy_hw = tuple(self.learner.policy.config.image_shape[-2:])
+        if camera_hw != policy_hw:
+            say(
+                f"[train] the policy sees {policy_hw[0]}x{policy_hw[1]} crops of the {camera_hw[0]}x{camera_hw[1]} "
+                "camera images: random crops in training, the centre crop in evaluation (policy.image_shape; "
+                "data.camera_crop and data.camera_resize make the camera images)"
+            )
         # nothing is written before the data, the task, the policy and the schedule have been checked
         if not self.resume:
             self._on_main(lambda: start_run_dir(self.run_dir, self.config))
