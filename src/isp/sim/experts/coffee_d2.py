@@ -112,8 +112,8 @@ class CoffeeExpert(PrimitiveExpert):
         yield Move(self.machine_point((0.0, self.press_y, self.press_z)), rot, CLOSE, settle=6, speed=0.5)
         yield from self.wait_still()
 
-    # -------------------------------------------------------------- plan
-    def plan(self) -> Iterator[Move]:
+    def brew(self) -> Iterator[Move]:
+        """Pick the pod and insert it (up to ``pod_tries`` tries), then close the lid."""
         for _ in range(self.pod_tries):
             yield from self.pick_pod()
             if not self.holding():
@@ -122,3 +122,7 @@ class CoffeeExpert(PrimitiveExpert):
             if self.pod_inside():
                 break
         yield from self.close_lid()
+
+    # -------------------------------------------------------------- plan
+    def plan(self) -> Iterator[Move]:
+        yield from self.brew()

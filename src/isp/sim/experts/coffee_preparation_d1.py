@@ -176,11 +176,4 @@ class CoffeePreparationExpert(MugCleanupExpert, CoffeeExpert):
                 break
         yield from self.open_lid()
         yield from self.open_drawer()
-        for _ in range(self.pod_tries):
-            yield from self.pick_pod()
-            if not self.holding():
-                continue
-            yield from self.insert_pod()
-            if self.pod_inside():
-                break
-        yield from self.close_lid()
+        yield from self.brew()
